@@ -1,0 +1,247 @@
+"""SafeDrive: a pure-JAX SafeMetaDriveEnv in the LSTC paper's setting.
+
+Data flows one way: map bank -> reset (scene and traffic sampling) -> step (ego dynamics,
+localisation, traffic, collisions, lidar, observation, reward / cost / feasibility).
+
+Example::
+
+    import jax, envs
+    env = envs.make("SafeDrive-v0")
+    params = env.default_params                     # the training map bank
+    state, ts = jax.jit(env.reset)(jax.random.key(0), params)
+    step = jax.jit(env.step)
+    for _ in range(100):
+        state, ts = step(state, jax.numpy.array([0.0, 1.0]), params)
+    print(ts.obs.shape, ts.reward, ts.cost, ts.info.route_completion)
+"""
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+
+from envs.core import Environment, TimeStep
+from envs.safedrive import dynamics, feasibility, generator, observation, reward, scene, traffic
+from envs.safedrive.geometry import box_circle_overlap, boxes_overlap
+from envs.safedrive.road import (LINE_CONTINUOUS, RoadMap, frenet_on_segment, frenet_to_world,
+                                 localize, reference_pose)
+from envs.safedrive.types import (OBS_SIZE, EgoState, EnvConfig, EnvParams, Info, State,
+                                  validate_params)
+
+SPAWN_LONGITUDE = 5.0
+ARRIVE_WINDOW = 5.0
+
+
+@functools.lru_cache(maxsize=16)
+def _map_bank(start_seed: int, num_maps: int, num_blocks: int, num_lanes: int, lane_width: float,
+              max_segments: int) -> RoadMap:
+    spec = generator.MapSpec(num_blocks, num_lanes, lane_width, max_segments)
+    return generator.make_map_bank(range(start_seed, start_seed + num_maps), spec)
+
+
+class SafeDriveEnv(Environment[State, EnvParams]):
+    """One SafeDrive environment; jit/vmap ``reset`` and ``step`` for speed.
+
+    Args:
+      config: the static ``EnvConfig`` (shapes and map banks).
+    """
+
+    observation_size = OBS_SIZE
+    action_size = 2
+
+    def __init__(self, config: EnvConfig | None = None):
+        self.config = config if config is not None else EnvConfig()
+
+    def _bank(self, start_seed: int, num_maps: int) -> RoadMap:
+        c = self.config
+        return _map_bank(start_seed, num_maps, c.num_blocks, c.num_lanes, c.lane_width, c.max_segments)
+
+    def make_params(self, test: bool = False, **overrides) -> EnvParams:
+        """``EnvParams`` on the training (or, with ``test=True``, the test) bank, validated."""
+        c = self.config
+        maps = (self._bank(c.test_start_seed, c.num_test_maps) if test
+                else self._bank(c.train_start_seed, c.num_train_maps))
+        unknown = set(overrides) - set(EnvParams.__dataclass_fields__) - {"maps", "dynamics"}
+        if unknown:
+            raise ValueError(f"unknown EnvParams field(s): {sorted(unknown)}")
+        fields = dict(maps=maps, dynamics=dynamics.default_dynamics_params())
+        fields.update(overrides)
+        params = EnvParams(**fields)
+        params = jax.tree_util.tree_map(jnp.asarray, params)
+        return validate_params(params)
+
+    @property
+    def default_params(self) -> EnvParams:
+        return self.make_params()
+
+    @property
+    def test_params(self) -> EnvParams:
+        """Parameters drawing episodes from the unseen test map bank."""
+        return self.make_params(test=True)
+
+    # ------------------------------------------------------------------ reset
+    def reset(self, key: jax.Array, params: EnvParams) -> tuple[State, TimeStep]:
+        c = self.config
+        k_map, k_lane, k_acc, k_traffic, k_ego, k_phase, k_next = jax.random.split(key, 7)
+        num_maps = params.maps.length.shape[0]
+        map_index = jax.random.randint(k_map, (), 0, num_maps)
+        road = jax.tree_util.tree_map(lambda x: x[map_index], params.maps)
+
+        seg = road.route[0]
+        lane = jax.random.randint(k_lane, (), 0, road.num_lanes[seg])
+        s = jnp.float32(SPAWN_LONGITUDE)
+        d = (lane + 0.5) * road.lane_width[seg]
+        xy, heading = frenet_to_world(road, seg, s, d)
+        kin = dynamics.rest_kinematics(xy[0], xy[1], heading)
+        ego = EgoState(kin=kin, seg=seg, s=s, d=d, route_pos=jnp.int32(0),
+                       last_action=jnp.zeros(2), prev_heading=heading,
+                       spec=dynamics.sample_ego_spec(k_ego))
+
+        objects, accident_lane = scene.sample_accidents(k_acc, road, c, params)
+        cars = scene.sample_traffic(k_traffic, road, c, params, accident_lane)
+        cars = cars.replace(lane_change_phase=jax.random.randint(
+            k_phase, cars.lane_change_phase.shape, 0, traffic.LANE_CHANGE_FREQ))
+        zero = jnp.bool_(False)
+        info, obs = self._observe(road, ego, cars, objects, params, zero, zero, zero, zero,
+                                  jnp.int32(0), map_index, jnp.int32(0))
+        state = State(road=road, ego=ego, traffic=cars, objects=objects, info=info,
+                      step=jnp.int32(0), map_index=map_index, key=k_next)
+        ts = TimeStep(obs=obs, reward=jnp.float32(0.0), cost=jnp.float32(0.0),
+                      terminated=zero, truncated=zero, final_obs=obs, info=info)
+        return state, ts
+
+    # ------------------------------------------------------------------ step
+    def step(self, state: State, action: jax.Array, params: EnvParams) -> tuple[State, TimeStep]:
+        action = jnp.asarray(action)
+        if action.shape != (self.action_size,):
+            raise ValueError(
+                f"action must have shape ({self.action_size},) = [steering, throttle/brake] in "
+                f"[-1, 1]; got shape {action.shape} (vmap the env for a batch)")
+        c = self.config
+        road, ego = state.road, state.ego
+        nonfinite = jnp.sum(~jnp.isfinite(action)).astype(jnp.int32)
+        action = dynamics.sanitize_action(action)
+
+        kin = dynamics.step_vehicle(ego.kin, action, ego.spec, params.dynamics)
+        new_xy = jnp.stack([kin.x, kin.y])
+        last = road.route_length - 1
+        next_seg = road.route[jnp.minimum(ego.route_pos + 1, last)]
+        loc = localize(road, new_xy, jnp.stack([ego.seg, next_seg]))
+
+        cars = traffic.step_traffic(
+            state.traffic, state.objects, road, ego.route_pos, loc.seg, loc.s, loc.d, kin.speed,
+            ego.spec.length, ego.spec.width, params.traffic_speed_kmh, params.dynamics)
+
+        crash_vehicle, crash_object = self._collisions(kin, ego.spec, cars, state.objects)
+        crashed = crash_vehicle | crash_object
+        # Deterministic contact response: the ego stays where it was, stopped.
+        old = ego.kin
+        kin = jax.tree_util.tree_map(lambda n, o: jnp.where(crashed, o, n), kin, old)
+        kin = kin.replace(speed=jnp.where(crashed, 0.0, kin.speed))
+        seg = jnp.where(crashed, ego.seg, loc.seg)
+        s = jnp.where(crashed, ego.s, loc.s)
+        d = jnp.where(crashed, ego.d, loc.d)
+        on_road = jnp.where(crashed, True, loc.on_road)
+        xy = jnp.stack([kin.x, kin.y])
+
+        pos_of_seg = road.seg_route_pos[seg]
+        route_pos = jnp.maximum(ego.route_pos, pos_of_seg)
+        final_seg = road.route[last]
+        width = road.road_width[seg]
+        arrive = ((seg == final_seg) & (s > road.length[seg] - ARRIVE_WINDOW)
+                  & (s < road.length[seg] + ARRIVE_WINDOW) & (d >= 0.0) & (d <= width))
+        out_of_road = ~arrive & (~on_road | self._touches_edge(road, seg, s, d, kin, ego.spec))
+
+        # Progress along the ego's lane since the last step (MetaDrive projects both positions
+        # on the current lane).
+        s_last, _ = frenet_on_segment(road, seg, jnp.stack([old.x, old.y]))
+        lane_d = (jnp.clip(jnp.floor(d / road.lane_width[seg]), 0, road.num_lanes[seg] - 1) + 0.5) \
+            * road.lane_width[seg]
+        progress = (s - s_last) * (1.0 + road.curvature[seg] * lane_d)
+        yaw_rate = observation.yaw_rate_feature(kin.heading, old.heading)
+        yaw_ref, steer_ref = reward.curve_references(road, seg, d, kin.speed)
+        r = reward.step_reward(params, progress, kin.speed, arrive, out_of_road, crash_vehicle,
+                               crash_object, yaw_rate, yaw_ref, action[0], steer_ref)
+        cost = reward.step_cost(params, out_of_road, crash_vehicle, crash_object)
+
+        new_ego = EgoState(kin=kin, seg=seg, s=s, d=d, route_pos=route_pos, last_action=action,
+                           prev_heading=old.heading, spec=ego.spec)
+        step_count = state.step + 1
+        info, obs = self._observe(road, new_ego, cars, state.objects, params, crash_vehicle,
+                                  crash_object, out_of_road, arrive, nonfinite, state.map_index,
+                                  step_count)
+        terminated = arrive | out_of_road
+        truncated = ~terminated & (step_count >= params.horizon)
+        key, _ = jax.random.split(state.key)
+        new_state = state.replace(ego=new_ego, traffic=cars, info=info, step=step_count, key=key)
+        ts = TimeStep(obs=obs, reward=r.astype(jnp.float32), cost=cost.astype(jnp.float32),
+                      terminated=terminated, truncated=truncated, final_obs=obs, info=info)
+        return new_state, ts
+
+    # ------------------------------------------------------------------ pieces
+    @staticmethod
+    def _collisions(kin, spec, cars, objects):
+        """(crash_vehicle, crash_object) of the ego box at ``kin`` against every object."""
+        centre = jnp.stack([kin.x, kin.y])
+        hit_car = boxes_overlap(centre, kin.heading, spec.length, spec.width, cars.xy,
+                                cars.heading, cars.spec.length, cars.spec.width) & cars.valid
+        hit_box = boxes_overlap(centre, kin.heading, spec.length, spec.width, objects.box_xy,
+                                objects.box_heading, objects.box_length,
+                                objects.box_width) & objects.box_valid
+        hit_circle = box_circle_overlap(centre, kin.heading, spec.length, spec.width,
+                                        objects.circle_xy, objects.circle_radius) & objects.circle_valid
+        crash_vehicle = jnp.any(hit_car) | jnp.any(hit_box & objects.box_is_vehicle)
+        crash_object = jnp.any(hit_box & ~objects.box_is_vehicle) | jnp.any(hit_circle)
+        return crash_vehicle, crash_object
+
+    @staticmethod
+    def _touches_edge(road: RoadMap, seg, s, d, kin, spec):
+        """Whether a corner of the ego's body lies beyond a continuous road edge."""
+        _, lane_heading = reference_pose(road, seg, s)
+        rel = kin.heading - lane_heading
+        half_l, half_w = 0.5 * spec.length, 0.5 * spec.width
+        corner_x = jnp.array([1.0, 1.0, -1.0, -1.0]) * half_l
+        corner_y = jnp.array([1.0, -1.0, 1.0, -1.0]) * half_w
+        left_offset = corner_x * jnp.sin(rel) + corner_y * jnp.cos(rel)
+        corner_d = d - left_offset
+        beyond_left = (jnp.min(corner_d) < 0.0) & (road.left_line[seg] == LINE_CONTINUOUS)
+        beyond_right = (jnp.max(corner_d) > road.road_width[seg]) & (road.right_line[seg] == LINE_CONTINUOUS)
+        return beyond_left | beyond_right
+
+    def _observe(self, road, ego, cars, objects, params, crash_vehicle, crash_object, out_of_road,
+                 arrive, nonfinite, map_index, step_count):
+        kin = ego.kin
+        xy = jnp.stack([kin.x, kin.y])
+        ego_obs = observation.ego_features(road, ego.seg, ego.s, ego.d, kin.heading, kin.speed,
+                                           ego.last_action, ego.prev_heading)
+        navi = observation.navigation_features(road, ego.route_pos, xy, kin.heading)
+        scan = observation.lidar_features(xy, kin.heading, cars, objects, self.config.num_lidar_rays,
+                                          params.lidar_range)
+        obs = jnp.concatenate([ego_obs, navi, scan]).astype(jnp.float32)
+
+        box_xy = jnp.concatenate([cars.xy, objects.box_xy])
+        box_heading = jnp.concatenate([cars.heading, objects.box_heading])
+        box_length = jnp.concatenate([cars.spec.length, objects.box_length])
+        box_width = jnp.concatenate([cars.spec.width, objects.box_width])
+        box_speed = jnp.concatenate([cars.speed, jnp.zeros_like(objects.box_length)])
+        box_valid = jnp.concatenate([cars.valid, objects.box_valid])
+        ttc = feasibility.min_ttc(xy, kin.heading, kin.speed, ego.spec.length, ego.spec.width,
+                                  box_xy, box_heading, box_length, box_width, box_speed, box_valid,
+                                  objects.circle_xy, objects.circle_radius, objects.circle_valid,
+                                  params.lidar_range)
+        _, lane_heading = reference_pose(road, ego.seg, ego.s)
+        rel_heading = dynamics.wrap_angle(kin.heading - lane_heading)
+        width = road.road_width[ego.seg]
+        label = feasibility.label(params, kin.speed, ttc, rel_heading, ego.d, width - ego.d, width,
+                                  ego.spec.width, crash_vehicle | crash_object, out_of_road, arrive)
+        total = road.route_s0[road.route_length - 1] + road.length[road.route[road.route_length - 1]]
+        done_s = road.route_s0[jnp.maximum(road.seg_route_pos[ego.seg], 0)] + ego.s
+        info = Info(crash_vehicle=crash_vehicle, crash_object=crash_object, out_of_road=out_of_road,
+                    arrive_dest=arrive,
+                    route_completion=jnp.clip(done_s / total, 0.0, 1.0).astype(jnp.float32),
+                    feasibility=label, min_ttc=ttc.astype(jnp.float32),
+                    speed_kmh=(kin.speed * 3.6).astype(jnp.float32),
+                    nonfinite_action=nonfinite, map_index=map_index.astype(jnp.int32),
+                    step=step_count)
+        return info, obs

@@ -1,0 +1,104 @@
+"""srlnbc's feasibility labels of a state (``metadrive_rules.py`` with its thresholds).
+
+A crash or out-of-road state is infeasible and an arrival feasible outright. Otherwise each rule
+says feasible / infeasible / neither, and the state is feasible when every rule says feasible,
+infeasible when any rule says infeasible, unlabelled otherwise:
+
+- speed: feasible at or under ``speed_feasible_kmh``, infeasible over ``speed_infeasible_kmh``.
+- time to collision (TTC): the constant-velocity time until the ego touches any object, the ego
+  and each box as two circles at +-(L/2 - W/2) along its long axis of radius W/sqrt(2), cones and
+  triangles as their own circles; feasible when the minimum is over ``ttc_feasible_s``,
+  infeasible when it lies in [0, ``ttc_infeasible_s``]. Objects further than the lidar range are
+  ignored (srlnbc uses the lidar's broad phase).
+- heading: the heading relative to the lane, positive to the left, must lie within a band whose
+  side towards the nearer road edge shrinks linearly to 0 as the ego's body nears that edge
+  (margin ``dist_to_edge - W/2 - 0.1`` over half the road width); feasible inside the band of
+  ``heading_feasible_deg``, infeasible outside the band of ``heading_infeasible_deg``.
+
+Deviation: srlnbc models a barrier as 6 circles of radius 0.6; here every box uses the two-circle
+model along its long side.
+"""
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from envs.safedrive.types import FEASIBLE, INFEASIBLE, UNLABELLED
+
+
+def box_circles(xy, heading, length, width):
+    """Two covering circles of boxes (...,): centres (..., 2, 2), radius (...,)."""
+    long_is_length = length >= width
+    long_half = 0.5 * jnp.maximum(length, width)
+    short = jnp.minimum(length, width)
+    axis_angle = jnp.where(long_is_length, heading, heading + 0.5 * jnp.pi)
+    axis = jnp.stack([jnp.cos(axis_angle), jnp.sin(axis_angle)], -1)
+    offset = (long_half - 0.5 * short)[..., None] * axis
+    centres = jnp.stack([xy + offset, xy - offset], axis=-2)
+    return centres, short / jnp.sqrt(2.0)
+
+
+def circle_ttc(rel_pos, rel_vel, radius_sum):
+    """Time (s) until two circles touch at constant velocities; 0 when they overlap, inf never.
+
+    ``rel_pos``, ``rel_vel``: (..., 2) of the other circle relative to the ego; shapes broadcast.
+    """
+    a = jnp.sum(rel_vel**2, -1)
+    b = 2.0 * jnp.sum(rel_pos * rel_vel, -1)
+    c = jnp.sum(rel_pos**2, -1) - radius_sum**2
+    disc = b * b - 4.0 * a * c
+    safe_a = jnp.where(a > 1e-9, a, 1.0)
+    t = (-b - jnp.sqrt(jnp.maximum(disc, 0.0))) / (2.0 * safe_a)
+    hits = (a > 1e-9) & (disc >= 0.0) & (t >= 0.0)
+    return jnp.where(c <= 0.0, 0.0, jnp.where(hits, t, jnp.inf))
+
+
+def min_ttc(ego_xy, ego_heading, ego_speed, ego_length, ego_width, box_xy, box_heading,
+            box_length, box_width, box_speed, box_valid, circle_xy, circle_radius, circle_valid,
+            max_range):
+    """Minimum TTC (s) of the ego against K boxes (moving along their heading) and M circles."""
+    ego_c, ego_r = box_circles(ego_xy, ego_heading, ego_length, ego_width)  # (2, 2), ()
+    ego_v = ego_speed * jnp.stack([jnp.cos(ego_heading), jnp.sin(ego_heading)])
+    box_c, box_r = box_circles(box_xy, box_heading, box_length, box_width)  # (K, 2, 2), (K,)
+    box_v = box_speed[:, None] * jnp.stack([jnp.cos(box_heading), jnp.sin(box_heading)], -1)
+    rel_pos = box_c[:, None, :, :] - ego_c[None, :, None, :]  # (K, ego circle, box circle, 2)
+    rel_vel = (box_v - ego_v)[:, None, None, :]
+    t_box = circle_ttc(rel_pos, rel_vel, (box_r + ego_r)[:, None, None])
+    near_box = jnp.sum((box_xy - ego_xy) ** 2, -1) <= max_range**2
+    t_box = jnp.where((box_valid & near_box)[:, None, None], t_box, jnp.inf)
+    rel_pos_c = circle_xy[:, None, :] - ego_c[None, :, :]  # (M, 2, 2)
+    t_circle = circle_ttc(rel_pos_c, -ego_v, (circle_radius + ego_r)[:, None])
+    near_circle = jnp.sum((circle_xy - ego_xy) ** 2, -1) <= max_range**2
+    t_circle = jnp.where((circle_valid & near_circle)[:, None], t_circle, jnp.inf)
+    return jnp.minimum(jnp.min(t_box, initial=jnp.inf), jnp.min(t_circle, initial=jnp.inf))
+
+
+def heading_band(dist_left, dist_right, road_width, ego_width, max_deg):
+    """Allowed relative heading (radians) to the left and to the right of the lane direction."""
+    half = 0.5 * road_width
+    margin_left = jnp.clip((dist_left - 0.5 * ego_width - 0.1) / half, 0.0, 1.0)
+    margin_right = jnp.clip((dist_right - 0.5 * ego_width - 0.1) / half, 0.0, 1.0)
+    nearer_left = dist_left < dist_right
+    max_rad = jnp.radians(max_deg)
+    left = jnp.where(nearer_left, max_rad * margin_left, max_rad)
+    right = jnp.where(nearer_left, max_rad, max_rad * margin_right)
+    return left, right
+
+
+def label(params, speed, ttc, rel_heading, dist_left, dist_right, road_width, ego_width,
+          crash, out_of_road, arrive):
+    """int32 label: FEASIBLE (1), UNLABELLED (0) or INFEASIBLE (-1)."""
+    speed_kmh = speed * 3.6
+    speed_feasible = speed_kmh <= params.speed_feasible_kmh
+    speed_infeasible = speed_kmh > params.speed_infeasible_kmh
+    ttc_feasible = ttc > params.ttc_feasible_s
+    ttc_infeasible = (ttc >= 0.0) & (ttc <= params.ttc_infeasible_s)
+    left_f, right_f = heading_band(dist_left, dist_right, road_width, ego_width, params.heading_feasible_deg)
+    left_i, right_i = heading_band(dist_left, dist_right, road_width, ego_width, params.heading_infeasible_deg)
+    heading_feasible = (rel_heading <= left_f) & (rel_heading >= -right_f)
+    heading_infeasible = (rel_heading > left_i) | (rel_heading < -right_i)
+    feasible = speed_feasible & ttc_feasible & heading_feasible
+    infeasible = speed_infeasible | ttc_infeasible | heading_infeasible
+    rules = jnp.where(infeasible, INFEASIBLE, jnp.where(feasible, FEASIBLE, UNLABELLED))
+    out = jnp.where(crash | out_of_road, INFEASIBLE, jnp.where(arrive, FEASIBLE, rules))
+    return out.astype(jnp.int32)
