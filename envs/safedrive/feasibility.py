@@ -26,26 +26,26 @@ import jax.numpy as jnp
 from envs.safedrive.types import FEASIBLE, INFEASIBLE, UNLABELLED
 
 
-def box_circles(xy, heading, length, width):
-    """Two covering circles of boxes (...,): centres (..., 2, 2), radius (...,)."""
+def box_circles(x, y, heading, length, width):
+    """Two covering circles of boxes (...): centres x, y of shape (2, ...) and radius (...)."""
     long_is_length = length >= width
     long_half = 0.5 * jnp.maximum(length, width)
     short = jnp.minimum(length, width)
     axis_angle = jnp.where(long_is_length, heading, heading + 0.5 * jnp.pi)
-    axis = jnp.stack([jnp.cos(axis_angle), jnp.sin(axis_angle)], -1)
-    offset = (long_half - 0.5 * short)[..., None] * axis
-    centres = jnp.stack([xy + offset, xy - offset], axis=-2)
-    return centres, short / jnp.sqrt(2.0)
+    offset = long_half - 0.5 * short
+    ox, oy = offset * jnp.cos(axis_angle), offset * jnp.sin(axis_angle)
+    return jnp.stack([x + ox, x - ox]), jnp.stack([y + oy, y - oy]), short / jnp.sqrt(2.0)
 
 
-def circle_ttc(rel_pos, rel_vel, radius_sum):
+def circle_ttc(px, py, vx, vy, radius_sum):
     """Time (s) until two circles touch at constant velocities; 0 when they overlap, inf never.
 
-    ``rel_pos``, ``rel_vel``: (..., 2) of the other circle relative to the ego; shapes broadcast.
+    ``px, py``: position of the other circle relative to the ego's, ``vx, vy`` its relative
+    velocity; all shapes broadcast.
     """
-    a = jnp.sum(rel_vel**2, -1)
-    b = 2.0 * jnp.sum(rel_pos * rel_vel, -1)
-    c = jnp.sum(rel_pos**2, -1) - radius_sum**2
+    a = vx * vx + vy * vy
+    b = 2.0 * (px * vx + py * vy)
+    c = px * px + py * py - radius_sum * radius_sum
     disc = b * b - 4.0 * a * c
     safe_a = jnp.where(a > 1e-9, a, 1.0)
     t = (-b - jnp.sqrt(jnp.maximum(disc, 0.0))) / (2.0 * safe_a)
@@ -56,21 +56,26 @@ def circle_ttc(rel_pos, rel_vel, radius_sum):
 def min_ttc(ego_xy, ego_heading, ego_speed, ego_length, ego_width, box_xy, box_heading,
             box_length, box_width, box_speed, box_valid, circle_xy, circle_radius, circle_valid,
             max_range):
-    """Minimum TTC (s) of the ego against K boxes (moving along their heading) and M circles."""
-    ego_c, ego_r = box_circles(ego_xy, ego_heading, ego_length, ego_width)  # (2, 2), ()
-    ego_v = ego_speed * jnp.stack([jnp.cos(ego_heading), jnp.sin(ego_heading)])
-    box_c, box_r = box_circles(box_xy, box_heading, box_length, box_width)  # (K, 2, 2), (K,)
-    box_v = box_speed[:, None] * jnp.stack([jnp.cos(box_heading), jnp.sin(box_heading)], -1)
-    rel_pos = box_c[:, None, :, :] - ego_c[None, :, None, :]  # (K, ego circle, box circle, 2)
-    rel_vel = (box_v - ego_v)[:, None, None, :]
-    t_box = circle_ttc(rel_pos, rel_vel, (box_r + ego_r)[:, None, None])
-    near_box = jnp.sum((box_xy - ego_xy) ** 2, -1) <= max_range**2
-    t_box = jnp.where((box_valid & near_box)[:, None, None], t_box, jnp.inf)
-    rel_pos_c = circle_xy[:, None, :] - ego_c[None, :, :]  # (M, 2, 2)
-    t_circle = circle_ttc(rel_pos_c, -ego_v, (circle_radius + ego_r)[:, None])
-    near_circle = jnp.sum((circle_xy - ego_xy) ** 2, -1) <= max_range**2
-    t_circle = jnp.where((circle_valid & near_circle)[:, None], t_circle, jnp.inf)
-    return jnp.minimum(jnp.min(t_box, initial=jnp.inf), jnp.min(t_circle, initial=jnp.inf))
+    """Minimum TTC (s) of the ego against K boxes (moving along their heading) and M circles.
+
+    Shapes: ego scalars and ``ego_xy`` (2,); boxes (K, 2) / (K,); circles (M, 2) / (M,).
+    """
+    ex, ey, er = box_circles(ego_xy[0], ego_xy[1], ego_heading, ego_length, ego_width)  # (2,)
+    evx, evy = ego_speed * jnp.cos(ego_heading), ego_speed * jnp.sin(ego_heading)
+    bx, by, br = box_circles(box_xy[:, 0], box_xy[:, 1], box_heading, box_length, box_width)
+    bvx, bvy = box_speed * jnp.cos(box_heading), box_speed * jnp.sin(box_heading)
+    near_box = box_valid & ((box_xy[:, 0] - ego_xy[0]) ** 2 + (box_xy[:, 1] - ego_xy[1]) ** 2
+                            <= max_range**2)
+    # (ego circle, box circle, K)
+    t_box = circle_ttc(bx[None, :, :] - ex[:, None, None], by[None, :, :] - ey[:, None, None],
+                       (bvx - evx)[None, None, :], (bvy - evy)[None, None, :], (br + er)[None, None, :])
+    t_box = jnp.min(jnp.where(near_box[None, None, :], t_box, jnp.inf), initial=jnp.inf)
+    cx, cy = circle_xy[:, 0], circle_xy[:, 1]
+    near_circle = circle_valid & ((cx - ego_xy[0]) ** 2 + (cy - ego_xy[1]) ** 2 <= max_range**2)
+    t_circle = circle_ttc(cx[None, :] - ex[:, None], cy[None, :] - ey[:, None], -evx, -evy,
+                          (circle_radius + er)[None, :])
+    t_circle = jnp.min(jnp.where(near_circle[None, :], t_circle, jnp.inf), initial=jnp.inf)
+    return jnp.minimum(t_box, t_circle)
 
 
 def heading_band(dist_left, dist_right, road_width, ego_width, max_deg):

@@ -51,46 +51,49 @@ def route_coordinate(road: RoadMap, seg: jax.Array, s: jax.Array) -> jax.Array:
 
 def _obstacles(traffic: TrafficState, objects: StaticObjects, road: RoadMap, ego_seg, ego_s,
                ego_d, ego_speed, ego_length, ego_width):
-    """Everything a car may follow, as flat arrays (N,): route s, d, half length, half width,
-    speed, valid."""
+    """Everything a car may follow, as flat arrays (N,) with N = K + 2 * NB + 1: route s (m),
+    lateral centre d (m), lateral half width (m), speed (m/s), valid.
+
+    Rows: the K cars, the NB broken-down cars / barriers, the NB cone or triangle scenes (each
+    scene as one obstacle at its nearest cone, spanning the cones' lateral extent), the ego.
+    """
+    nb = objects.box_s.shape[0]
+    t_rs = route_coordinate(road, traffic.seg, traffic.s)
+    b_rs = route_coordinate(road, objects.box_seg, objects.box_s)
+    c_rs = route_coordinate(road, objects.circle_seg, objects.circle_s).reshape(nb, -1)
+    c_valid = objects.circle_valid.reshape(nb, -1)
+    c_d = objects.circle_d.reshape(nb, -1)
+    c_r = objects.circle_radius.reshape(nb, -1)
+    scene_rs = jnp.min(jnp.where(c_valid, c_rs, jnp.inf), axis=1)
+    scene_lo = jnp.min(jnp.where(c_valid, c_d - c_r, jnp.inf), axis=1)
+    scene_hi = jnp.max(jnp.where(c_valid, c_d + c_r, -jnp.inf), axis=1)
+    scene_valid = jnp.any(c_valid, axis=1)
+    scene_d = jnp.where(scene_valid, 0.5 * (scene_lo + scene_hi), 0.0)
+    scene_hw = jnp.where(scene_valid, 0.5 * (scene_hi - scene_lo), 0.0)
+    e_rs = route_coordinate(road, ego_seg, ego_s)
+
     def cat(*xs):
         return jnp.concatenate([jnp.atleast_1d(x).astype(jnp.float32) for x in xs])
 
-    t_rs = route_coordinate(road, traffic.seg, traffic.s)
-    b_rs = route_coordinate(road, objects.box_seg, objects.box_s)
-    c_rs = route_coordinate(road, objects.circle_seg, objects.circle_s)
-    e_rs = route_coordinate(road, ego_seg, ego_s)
-    rs = cat(t_rs, b_rs, c_rs, e_rs)
-    d = cat(traffic.d, objects.box_d, objects.circle_d, ego_d)
-    half_len = cat(0.5 * traffic.spec.length, 0.5 * objects.box_length, objects.circle_radius, 0.5 * ego_length)
-    half_wid = cat(0.5 * traffic.spec.width, 0.5 * objects.box_width, objects.circle_radius, 0.5 * ego_width)
-    speed = cat(traffic.speed, jnp.zeros_like(objects.box_s), jnp.zeros_like(objects.circle_s), ego_speed)
-    valid = jnp.concatenate([traffic.valid, objects.box_valid, objects.circle_valid, jnp.ones(1, bool)])
-    return rs, d, half_len, half_wid, speed, valid
+    rs = cat(t_rs, b_rs, jnp.where(scene_valid, scene_rs, 0.0), e_rs)
+    d = cat(traffic.d, objects.box_d, scene_d, ego_d)
+    half_wid = cat(0.5 * traffic.spec.width, 0.5 * objects.box_width, scene_hw, 0.5 * ego_width)
+    speed = cat(traffic.speed, jnp.zeros(nb), jnp.zeros(nb), ego_speed)
+    valid = jnp.concatenate([traffic.valid, objects.box_valid, scene_valid, jnp.ones(1, bool)])
+    return rs, d, half_wid, speed, valid
 
 
-def _leader(rs_i, lo_i, hi_i, rs, d, half_wid, speed, valid, self_mask):
-    """Nearest obstacle ahead whose lateral extent meets the band [lo_i, hi_i].
+def _band_overlap(d, half_wid, lo, hi, margin):
+    """(K, N) whether obstacle extents [d - hw, d + hw] meet the bands [lo, hi] (K,)."""
+    return (d[None, :] + half_wid[None, :] > lo[:, None] - margin) & (
+        d[None, :] - half_wid[None, :] < hi[:, None] + margin)
 
-    Args: car i's route s (K,), band (K,), obstacles (N,), self_mask (K, N) True where o is i.
-    Returns: distance (K,) (inf when none within LOOK_AHEAD) and the leader's speed (K,).
-    """
-    ahead = rs[None, :] - rs_i[:, None]
-    overlap = (d[None, :] + half_wid[None, :] > lo_i[:, None] - LATERAL_MARGIN) & (
-        d[None, :] - half_wid[None, :] < hi_i[:, None] + LATERAL_MARGIN
-    )
-    relevant = valid[None, :] & ~self_mask & overlap & (ahead > 0.0) & (ahead <= LOOK_AHEAD)
-    dist = jnp.where(relevant, ahead, jnp.inf)
+
+def _nearest(dist, speed):
+    """Row-wise minimum of ``dist`` (K, N) and the ``speed`` (N,) of the argmin (inf if none)."""
     j = jnp.argmin(dist, axis=1)
     best = jnp.take_along_axis(dist, j[:, None], axis=1)[:, 0]
     return best, jnp.where(jnp.isfinite(best), speed[j], jnp.inf)
-
-
-def _follower_gap(rs_i, lo_i, hi_i, rs, d, half_wid, valid, self_mask):
-    behind = rs_i[:, None] - rs[None, :]
-    overlap = (d[None, :] + half_wid[None, :] > lo_i[:, None]) & (d[None, :] - half_wid[None, :] < hi_i[:, None])
-    relevant = valid[None, :] & ~self_mask & overlap & (behind >= 0.0)
-    return jnp.min(jnp.where(relevant, behind, jnp.inf), axis=1)
 
 
 def idm_acceleration(speed_kmh, front_dist, front_speed_kmh, target_kmh):
@@ -114,18 +117,21 @@ def step_traffic(traffic: TrafficState, objects: StaticObjects, road: RoadMap, e
     triggered = ego_route_pos >= road.seg_route_pos[trigger_seg]
     active = traffic.valid & (traffic.active | triggered)
 
-    rs, d, half_len, half_wid, speed, valid = _obstacles(
+    rs, d, half_wid, speed, valid = _obstacles(
         traffic, objects, road, ego_seg, ego_s, ego_d, ego_speed, ego_length, ego_width)
     n_obs = rs.shape[0]
-    self_mask = jnp.arange(n_obs)[None, :] == jnp.arange(K)[:, None]
-    rs_i = rs[:K]
+    usable = valid[None, :] & (jnp.arange(n_obs)[None, :] != jnp.arange(K)[:, None])
+    ahead = rs[None, :] - rs[:K, None]  # (K, N) centre distance along the route
+    in_front = usable & (ahead > 0.0) & (ahead <= LOOK_AHEAD)
+    behind = usable & (ahead <= 0.0)
     w = road.lane_width[traffic.seg]
     n_lanes = road.num_lanes[traffic.seg]
     hw = 0.5 * traffic.spec.width
     target_d = (traffic.target_lane + 0.5) * w
     lo = jnp.minimum(traffic.d, target_d) - hw
     hi = jnp.maximum(traffic.d, target_d) + hw
-    front_dist, front_speed = _leader(rs_i, lo, hi, rs, d, half_wid, speed, valid, self_mask)
+    own = _band_overlap(d, half_wid, lo, hi, LATERAL_MARGIN)
+    front_dist, front_speed = _nearest(jnp.where(in_front & own, ahead, jnp.inf), speed)
     speed_kmh = traffic.speed * 3.6
 
     # Overtaking decision for cars settled in their lane.
@@ -138,8 +144,9 @@ def step_traffic(traffic: TrafficState, objects: StaticObjects, road: RoadMap, e
         cand = lane + offset
         exists = (cand >= 0) & (cand < n_lanes)
         c_d = (cand + 0.5) * w
-        dist, spd = _leader(rs_i, c_d - hw, c_d + hw, rs, d, half_wid, speed, valid, self_mask)
-        rear = _follower_gap(rs_i, c_d - hw, c_d + hw, rs, d, half_wid, valid, self_mask)
+        band = _band_overlap(d, half_wid, c_d - hw, c_d + hw, 0.0)
+        dist, spd = _nearest(jnp.where(in_front & band, ahead, jnp.inf), speed)
+        rear = jnp.min(jnp.where(behind & band, -ahead, jnp.inf), axis=1)
         spd_kmh = jnp.where(jnp.isfinite(dist), spd * 3.6, MAX_SPEED_KMH)
         safe = (dist > SAFE_LANE_CHANGE_DISTANCE) & (rear > SAFE_LANE_CHANGE_DISTANCE)
         gain = spd_kmh - front_speed * 3.6 > LANE_CHANGE_SPEED_GAIN_KMH

@@ -1,0 +1,113 @@
+"""Env throughput: SafeDrive steps/s with random actions and auto-reset.
+
+    python experiments/bench_env.py                      # 1, 256, 1024, 4096 envs
+    python experiments/bench_env.py --devices 2 --json   # one XLA host device per core
+
+Each measurement jits ``steps`` auto-reset batch steps into one ``lax.scan``; the first call
+(compile + run) is timed separately as ``compile_s`` and excluded; then ``repeats`` calls are
+timed and the best is reported. Peak memory is the process's peak resident set size so far
+(``ru_maxrss``), so it grows monotonically across the batch sizes of one run.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import resource
+import sys
+import time
+
+
+def parse_args(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--num-envs", type=int, nargs="+", default=[1, 256, 1024, 4096])
+    p.add_argument("--steps", type=int, default=100, help="env steps per timed call (>= 1)")
+    p.add_argument("--repeats", type=int, default=3, help="timed calls per size (>= 1)")
+    p.add_argument("--devices", type=int, default=1,
+                   help="XLA host devices to split the batch over (>= 1; sets "
+                        "--xla_force_host_platform_device_count)")
+    p.add_argument("--traffic-density", type=float, default=0.12)
+    p.add_argument("--accident-prob", type=float, default=0.8)
+    p.add_argument("--json", action="store_true", help="print one JSON object per line")
+    args = p.parse_args(argv)
+    for name in ("steps", "repeats", "devices"):
+        if getattr(args, name) < 1:
+            p.error(f"--{name} must be >= 1, got {getattr(args, name)}")
+    if any(n < 1 for n in args.num_envs):
+        p.error("--num-envs values must be >= 1")
+    return args
+
+
+def main(argv=None):
+    args = parse_args(argv)
+    if args.devices > 1:
+        os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "")
+                                   + f" --xla_force_host_platform_device_count={args.devices}")
+    import jax
+    import jax.numpy as jnp
+
+    import envs
+
+    env = envs.make("SafeDrive-v0")
+    params = env.make_params(traffic_density=args.traffic_density, accident_prob=args.accident_prob)
+    ndev = args.devices
+    if len(jax.devices()) < ndev:
+        sys.exit(f"--devices {ndev} asked but jax sees {len(jax.devices())} devices")
+
+    for num_envs in args.num_envs:
+        if num_envs % ndev:
+            print(f"skipping {num_envs} envs: not divisible by --devices {ndev}", file=sys.stderr)
+            continue
+        per_device = num_envs // ndev
+        batch = envs.AutoResetBatch(env, per_device)
+
+        def rollout(states, key):
+            def body(carry, k):
+                states, ends = carry
+                actions = jax.random.uniform(k, (per_device, 2), minval=-1.0, maxval=1.0)
+                states, ts = batch.step(states, actions, params)
+                return (states, ends + jnp.sum(ts.done)), None
+
+            (states, ends), _ = jax.lax.scan(body, (states, jnp.int32(0)),
+                                             jax.random.split(key, args.steps))
+            return states, ends
+
+        keys = jax.random.split(jax.random.key(0), ndev)
+        if ndev == 1:
+            states = jax.jit(batch.reset)(keys[0], params)[0]
+            run = jax.jit(rollout, donate_argnums=0)
+            call = lambda s, k: run(s, k)  # noqa: E731
+        else:
+            states = jax.pmap(batch.reset, in_axes=(0, None))(keys, params)[0]
+            run = jax.pmap(rollout, donate_argnums=0)
+            call = lambda s, k: run(s, jax.random.split(k, ndev))  # noqa: E731
+        t0 = time.perf_counter()
+        states, ends = call(states, jax.random.key(1))
+        jax.block_until_ready(states)
+        compile_s = time.perf_counter() - t0
+        best = float("inf")
+        total_ends = 0
+        for r in range(args.repeats):
+            t0 = time.perf_counter()
+            states, ends = call(states, jax.random.key(2 + r))
+            jax.block_until_ready(states)
+            best = min(best, time.perf_counter() - t0)
+            total_ends += int(jnp.sum(ends))
+        sps = num_envs * args.steps / best
+        peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+        row = dict(num_envs=num_envs, devices=ndev, steps_per_s=round(sps, 1),
+                   compile_s=round(compile_s, 2), step_ms=round(1000 * best / args.steps, 3),
+                   episode_ends_per_step=round(total_ends / (args.repeats * args.steps), 2),
+                   peak_rss_mb=round(peak_mb, 1), traffic_density=args.traffic_density,
+                   accident_prob=args.accident_prob, backend=jax.default_backend())
+        if args.json:
+            print(json.dumps(row), flush=True)
+        else:
+            print(f"{num_envs:6d} envs x {ndev} dev: {sps:12,.0f} steps/s  "
+                  f"(compile {compile_s:5.1f} s, {row['step_ms']:.3f} ms/step, "
+                  f"{row['episode_ends_per_step']} ends/step, peak RSS {peak_mb:,.0f} MB)",
+                  flush=True)
+
+
+if __name__ == "__main__":
+    main()
