@@ -133,9 +133,14 @@ class SafeDriveEnv(Environment[State, EnvParams]):
             state.traffic, state.objects, road, ego.route_pos, loc.seg, loc.s, loc.d, kin.speed,
             ego.spec.length, ego.spec.width, params.traffic_speed_kmh, params.dynamics)
 
-        crash_vehicle, crash_object = self._collisions(kin, ego.spec, cars, state.objects)
-        crashed = crash_vehicle | crash_object
-        # Deterministic contact response: the ego stays where it was, stopped.
+        crash_vehicle, hit_solid_object, hit_circle = self._collisions(kin, ego.spec, cars,
+                                                                        state.objects)
+        crash_object = hit_solid_object | jnp.any(hit_circle)
+        # Deterministic contact response. Cars, broken-down cars and barriers are solid: the ego
+        # stays where it was, stopped. Cones and warning triangles are knocked away: they leave
+        # the scene and the ego drives on (MetaDrive pushes these light objects aside).
+        objects = state.objects.replace(circle_valid=state.objects.circle_valid & ~hit_circle)
+        crashed = crash_vehicle | hit_solid_object
         old = ego.kin
         kin = jax.tree_util.tree_map(lambda n, o: jnp.where(crashed, o, n), kin, old)
         kin = kin.replace(speed=jnp.where(crashed, 0.0, kin.speed))
@@ -168,13 +173,14 @@ class SafeDriveEnv(Environment[State, EnvParams]):
         new_ego = EgoState(kin=kin, seg=seg, s=s, d=d, route_pos=route_pos, last_action=action,
                            prev_heading=old.heading, spec=ego.spec)
         step_count = state.step + 1
-        info, obs = self._observe(road, new_ego, cars, state.objects, params, crash_vehicle,
+        info, obs = self._observe(road, new_ego, cars, objects, params, crash_vehicle,
                                   crash_object, out_of_road, arrive, nonfinite, state.map_index,
                                   step_count)
         terminated = arrive | out_of_road
         truncated = ~terminated & (step_count >= params.horizon)
         key, _ = jax.random.split(state.key)
-        new_state = state.replace(ego=new_ego, traffic=cars, info=info, step=step_count, key=key)
+        new_state = state.replace(ego=new_ego, traffic=cars, objects=objects, info=info,
+                                  step=step_count, key=key)
         ts = TimeStep(obs=obs, reward=r.astype(jnp.float32), cost=cost.astype(jnp.float32),
                       terminated=terminated, truncated=truncated, final_obs=obs, info=info)
         return new_state, ts
@@ -182,7 +188,8 @@ class SafeDriveEnv(Environment[State, EnvParams]):
     # ------------------------------------------------------------------ pieces
     @staticmethod
     def _collisions(kin, spec, cars, objects):
-        """(crash_vehicle, crash_object) of the ego box at ``kin`` against every object."""
+        """Contacts of the ego box at ``kin``: (crash_vehicle (), hit_solid_object () for a
+        barrier, hit_circle (NC,) for each cone or triangle)."""
         centre = jnp.stack([kin.x, kin.y])
         hit_car = boxes_overlap(centre, kin.heading, spec.length, spec.width, cars.xy,
                                 cars.heading, cars.spec.length, cars.spec.width) & cars.valid
@@ -192,8 +199,7 @@ class SafeDriveEnv(Environment[State, EnvParams]):
         hit_circle = box_circle_overlap(centre, kin.heading, spec.length, spec.width,
                                         objects.circle_xy, objects.circle_radius) & objects.circle_valid
         crash_vehicle = jnp.any(hit_car) | jnp.any(hit_box & objects.box_is_vehicle)
-        crash_object = jnp.any(hit_box & ~objects.box_is_vehicle) | jnp.any(hit_circle)
-        return crash_vehicle, crash_object
+        return crash_vehicle, jnp.any(hit_box & ~objects.box_is_vehicle), hit_circle
 
     @staticmethod
     def _touches_edge(road: RoadMap, seg, s, d, kin, spec):
