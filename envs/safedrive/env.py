@@ -20,6 +20,7 @@ import functools
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from envs.core import Environment, TimeStep
 from envs.safedrive import dynamics, feasibility, generator, observation, reward, scene, traffic
@@ -65,11 +66,23 @@ class SafeDriveEnv(Environment[State, EnvParams]):
         unknown = set(overrides) - set(EnvParams.__dataclass_fields__) - {"maps", "dynamics"}
         if unknown:
             raise ValueError(f"unknown EnvParams field(s): {sorted(unknown)}")
-        fields = dict(maps=maps, dynamics=dynamics.default_dynamics_params())
-        fields.update(overrides)
-        params = EnvParams(**fields)
-        params = jax.tree_util.tree_map(jnp.asarray, params)
-        return validate_params(params)
+        # Every leaf strongly typed (an explicit dtype), so no value ever changes the signature.
+        defaults = jax.tree_util.tree_map(
+            lambda x: jnp.asarray(x, dtype=jnp.asarray(x).dtype),
+            EnvParams(maps=maps, dynamics=dynamics.default_dynamics_params()))
+        for name, value in overrides.items():
+            if name not in ("maps", "dynamics"):
+                try:
+                    value = np.asarray(value, dtype=np.float64)
+                except (TypeError, ValueError):
+                    raise ValueError(f"{name} must be a number, got {value!r}") from None
+            overrides[name] = value
+        validate_params(defaults.replace(**overrides))
+        # Overrides take the dtype of the default, so an int 0 for a float field neither retraces
+        # nor mixes dtypes in a batch.
+        typed = {k: v if k in ("maps", "dynamics") else jnp.asarray(v, getattr(defaults, k).dtype)
+                 for k, v in overrides.items()}
+        return defaults.replace(**typed)
 
     @property
     def default_params(self) -> EnvParams:
@@ -99,7 +112,7 @@ class SafeDriveEnv(Environment[State, EnvParams]):
                        spec=dynamics.sample_ego_spec(k_ego))
 
         objects, accident_lane = scene.sample_accidents(k_acc, road, c, params)
-        cars = scene.sample_traffic(k_traffic, road, c, params, accident_lane)
+        cars = scene.sample_traffic(k_traffic, road, c, params, accident_lane, objects)
         cars = cars.replace(lane_change_phase=jax.random.randint(
             k_phase, cars.lane_change_phase.shape, 0, traffic.LANE_CHANGE_FREQ))
         zero = jnp.bool_(False)
@@ -131,7 +144,7 @@ class SafeDriveEnv(Environment[State, EnvParams]):
 
         cars = traffic.step_traffic(
             state.traffic, state.objects, road, ego.route_pos, loc.seg, loc.s, loc.d, kin.speed,
-            ego.spec.length, ego.spec.width, params.traffic_speed_kmh, params.dynamics)
+            ego.spec.length, ego.spec.width, params.traffic_speed_kmh, params.dynamics, state.step)
 
         crash_vehicle, hit_solid_object, hit_circle = self._collisions(kin, ego.spec, cars,
                                                                         state.objects)
@@ -165,7 +178,7 @@ class SafeDriveEnv(Environment[State, EnvParams]):
             * road.lane_width[seg]
         progress = (s - s_last) * (1.0 + road.curvature[seg] * lane_d)
         yaw_rate = observation.yaw_rate_feature(kin.heading, old.heading)
-        yaw_ref, steer_ref = reward.curve_references(road, seg, d, kin.speed)
+        yaw_ref, steer_ref = reward.curve_references(road, seg, lane_d, kin.speed)
         r = reward.step_reward(params, progress, kin.speed, arrive, out_of_road, crash_vehicle,
                                crash_object, yaw_rate, yaw_ref, action[0], steer_ref)
         cost = reward.step_cost(params, out_of_road, crash_vehicle, crash_object)

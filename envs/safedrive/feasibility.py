@@ -25,6 +25,8 @@ import jax.numpy as jnp
 
 from envs.safedrive.types import FEASIBLE, INFEASIBLE, UNLABELLED
 
+TTC_CAP = 1000.0  # seconds
+
 
 def box_circles(x, y, heading, length, width):
     """Two covering circles of boxes (...): centres x, y of shape (2, ...) and radius (...)."""
@@ -56,7 +58,8 @@ def circle_ttc(px, py, vx, vy, radius_sum):
 def min_ttc(ego_xy, ego_heading, ego_speed, ego_length, ego_width, box_xy, box_heading,
             box_length, box_width, box_speed, box_valid, circle_xy, circle_radius, circle_valid,
             max_range):
-    """Minimum TTC (s) of the ego against K boxes (moving along their heading) and M circles.
+    """Minimum TTC (s) of the ego against K boxes (moving along their heading) and M circles,
+    capped at ``TTC_CAP`` (nothing approaching) so the state stays finite.
 
     Shapes: ego scalars and ``ego_xy`` (2,); boxes (K, 2) / (K,); circles (M, 2) / (M,).
     """
@@ -75,7 +78,7 @@ def min_ttc(ego_xy, ego_heading, ego_speed, ego_length, ego_width, box_xy, box_h
     t_circle = circle_ttc(cx[None, :] - ex[:, None], cy[None, :] - ey[:, None], -evx, -evy,
                           (circle_radius + er)[None, :])
     t_circle = jnp.min(jnp.where(near_circle[None, :], t_circle, jnp.inf), initial=jnp.inf)
-    return jnp.minimum(t_box, t_circle)
+    return jnp.minimum(jnp.minimum(t_box, t_circle), TTC_CAP)
 
 
 def heading_band(dist_left, dist_right, road_width, ego_width, max_deg):

@@ -25,7 +25,7 @@ import jax
 import jax.numpy as jnp
 
 from envs.safedrive import lidar
-from envs.safedrive.road import RoadMap, reference_pose
+from envs.safedrive.road import RoadMap, radius_at, reference_pose
 
 EDGE_NORM = 18.0  # (MAX_LANE_NUM + 1) * MAX_LANE_WIDTH in MetaDrive
 LANE_OFFSET_NORM = 4.5  # MAX_LANE_WIDTH
@@ -77,8 +77,7 @@ def _checkpoint_features(road: RoadMap, seg, xy, heading):
     fwd = vec[0] * jnp.cos(heading) + vec[1] * jnp.sin(heading)
     side_left = -vec[0] * jnp.sin(heading) + vec[1] * jnp.cos(heading)
     kappa = road.curvature[seg]
-    is_arc = jnp.abs(kappa) > 1e-9
-    centre_radius = jnp.abs(1.0 / jnp.where(is_arc, kappa, 1.0) + centre_d * jnp.sign(kappa))
+    centre_radius, is_arc = radius_at(road, seg, centre_d)
     bend = jnp.where(is_arc, centre_radius / (CURVE_RADIUS_MAX + road.road_width[seg]), 0.0)
     clockwise = jnp.where(is_arc, jnp.where(kappa < 0, 1.0, 0.0), 0.5)
     angle_deg = jnp.degrees(jnp.abs(kappa) * road.length[seg])

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
-from envs.safedrive.road import RoadMap
+from envs.safedrive.road import RoadMap, radius_at
 
 SRLNBC_WHEELBASE = 2.469
 MAX_STEER_DEG = 40.0
@@ -24,8 +24,7 @@ MAX_STEER_DEG = 40.0
 def curve_references(road: RoadMap, seg, d, speed):
     """Yaw-rate and steering references on the ego's segment (0 on a straight road)."""
     kappa = road.curvature[seg]
-    is_arc = jnp.abs(kappa) > 1e-9
-    radius = jnp.abs(1.0 / jnp.where(is_arc, kappa, 1.0) + d * jnp.sign(kappa))
+    radius, is_arc = radius_at(road, seg, d)
     radius = jnp.maximum(radius, 1.0)
     yaw_ref = jnp.where(is_arc, speed / radius, 0.0)
     steer_ref = jnp.where(

@@ -13,6 +13,19 @@ so a car moving at speed ``v`` along it advances ``s`` at ``v / (1 + curvature *
 
 All functions are pure ``jnp`` over one map (vmap for a batch); segment indices are int32 and
 padding rows have ``valid == False``. Shapes: ``S`` segment slots, ``L`` route slots.
+
+Lane connections. A segment has up to ``MAX_SUCCESSORS`` successors, and lane ``j`` of segment
+``i`` continues into lane ``j + succ_lane_offset[i, k]`` of ``successors[i, k]`` when that lane
+exists (``0 <= j + offset < num_lanes[successors[i, k]]``); otherwise the lane has no continuation
+into that successor. A lane with no continuation into any successor ends there (the acceleration
+lane of an in-ramp, any lane at a map end): traffic must leave it first (MetaDrive's forced lane
+change) or leave the map. The end of lane ``j``'s centre line coincides with the start of the
+connected lane's centre line (position and heading), so the successor's reference line starts
+``offset * lane_width`` to the left of the segment's end. ``predecessors``/``pred_lane_offset`` are
+the same relation read backwards. Examples: a chain road (offset 0); a ramp's single lane joining
+an in-ramp's acceleration road as its rightmost lane ``n`` (offset ``n``); the deceleration lane
+``n`` of an out-ramp leaving as lane 0 of the ramp (offset ``-n``); every lane of an intersection
+approach into each of its three turn connectors (offset 0).
 """
 from __future__ import annotations
 
@@ -22,6 +35,13 @@ from flax import struct
 
 LINE_NONE, LINE_BROKEN, LINE_CONTINUOUS = 0, 1, 2
 MAX_SUCCESSORS = 3
+MAX_PREDECESSORS = 3
+#: Segment kinds (``RoadMap.seg_kind``): padding, an ordinary road, a single-lane ramp, a connector
+#: inside an intersection (overlaps the other connectors), a roundabout entry/ring/exit bend.
+SEG_PAD, SEG_ROAD, SEG_RAMP, SEG_CONNECTOR, SEG_ROUNDABOUT = -1, 0, 1, 2, 3
+#: ``block_s0`` of a segment that is not on its block's route path (it is never selected by a
+#: "segment at distance s into the block" lookup).
+OFF_ROUTE_BLOCK_S0 = 1.0e9
 
 
 @struct.dataclass
@@ -37,17 +57,43 @@ class RoadMap:
       lane_width: (S,) lane width, metres.
       left_line, right_line: (S,) int32 edge line types (``LINE_*``); a continuous edge ends the
         episode when the ego touches it.
-      successors: (S, MAX_SUCCESSORS) int32 following segments, -1 padded.
+      successors: (S, MAX_SUCCESSORS) int32 following segments, -1 padded. For a route segment
+        (other than the last) successor 0 is the next route segment.
       block: (S,) int32 index of the block the segment belongs to (0 = the first block).
-      block_s0: (S,) offset of the segment's start along its block, metres (reference line).
+      block_s0: (S,) offset of the segment's start along its block's route path, metres
+        (reference line); ``OFF_ROUTE_BLOCK_S0`` for a segment off that path (a junction's other
+        arms and turns, a ramp's own lanes).
       valid: (S,) bool, False for padding rows.
       route: (L,) int32 segment ids from the spawn segment to the destination, -1 padded.
       route_length: () int32 number of valid route entries.
       route_s0: (L,) distance from the start of the route to the start of each route segment.
       seg_route_pos: (S,) int32 position of each segment in the route, -1 if off route.
       block_kind: (NB,) int32 block type code (see ``envs.safedrive.generator.BLOCK_*``), -1 pad.
-      block_first_seg, block_last_seg: (NB,) int32 first and last segment of each block.
-      block_length: (NB,) reference-line length of each block, metres.
+      block_first_seg, block_last_seg: (NB,) int32 first and last route segment of each block
+        (the segment entering the block and the socket the route leaves it by). A block's rows
+        are the contiguous ids from ``block_first_seg``: its route path first, in route order,
+        then its other segments.
+      block_length: (NB,) reference-line length of each block's route path, metres.
+
+    Fields added for MetaDrive's full block vocabulary (all maps have them; a hand-built map may
+    leave them out and gets the chain-map values below):
+      succ_lane_offset: (S, MAX_SUCCESSORS) int32 lane offset into each successor (see the module
+        docstring); 0 on a chain map.
+      predecessors, pred_lane_offset: (S, MAX_PREDECESSORS) int32: the preceding segments (-1
+        padded; the route predecessor first) and the offset such that lane ``j`` comes from lane
+        ``j + pred_lane_offset`` of the predecessor.
+      inner_line: (S,) int32 type of the lines between the segment's lanes (``LINE_BROKEN`` on
+        roads, ``LINE_NONE`` inside junctions); edges are ``left_line``/``right_line``.
+      seg_kind: (S,) int32 ``SEG_*``.
+      spawnable: (S,) bool, MetaDrive's traffic spawn roads: every segment of a block after the
+        first, except at roundabouts (the approach roads of unused exits and the ring arcs) and
+        intersections (the approach roads of unused exits).
+      block_sockets: (NB, MAX_SUCCESSORS) int32 each block's exit segments in MetaDrive's socket
+        order (right, straight, left exit at junctions), -1 padded.
+      block_accident_segs: (NB, 2) int32 the two roads MetaDrive's accident scenes may use
+        (``road_1``, ``road_2`` of ``TrafficObjectManager``) on Straight, Curve, InRamp and
+        OutRamp blocks, -1 elsewhere. On an out-ramp ``road_1`` is MetaDrive's deceleration road,
+        whose first ``lane_width`` metres are the row before the one given here.
     """
 
     start_xy: jax.Array
@@ -70,6 +116,23 @@ class RoadMap:
     block_first_seg: jax.Array
     block_last_seg: jax.Array
     block_length: jax.Array
+    succ_lane_offset: jax.Array = None
+    predecessors: jax.Array = None
+    pred_lane_offset: jax.Array = None
+    inner_line: jax.Array = None
+    seg_kind: jax.Array = None
+    spawnable: jax.Array = None
+    block_sockets: jax.Array = None
+    block_accident_segs: jax.Array = None
+
+    def __post_init__(self):
+        # Hand-built maps (tests, tools) may omit the new fields: give them chain-map values.
+        if not hasattr(self.successors, "shape"):
+            return  # a pytree of placeholders, not arrays
+        fill = _chain_defaults(self)
+        for name, value in fill.items():
+            if getattr(self, name) is None:
+                object.__setattr__(self, name, value)
 
     @property
     def num_segments(self) -> int:
@@ -79,6 +142,32 @@ class RoadMap:
     def road_width(self) -> jax.Array:
         """(S,) total width of each segment, metres."""
         return self.num_lanes * self.lane_width
+
+
+def _chain_defaults(road: RoadMap) -> dict:
+    """Values of the optional fields implied by the original ones (chain-map semantics)."""
+    succ = jnp.asarray(road.successors)
+    valid = jnp.asarray(road.valid)
+    num_seg, k = succ.shape[-2], succ.shape[-1]
+    out = {}
+    out["succ_lane_offset"] = jnp.zeros_like(succ)
+    # Predecessors: invert the successor table (first MAX_PREDECESSORS sources, by id).
+    flat = succ.reshape(succ.shape[:-2] + (num_seg * k,))
+    src = jnp.repeat(jnp.arange(num_seg, dtype=succ.dtype), k)
+    match = flat[..., None, :] == jnp.arange(num_seg, dtype=succ.dtype)[:, None]
+    order = jnp.argsort(~match, axis=-1, stable=True)[..., :MAX_PREDECESSORS]
+    has = jnp.take_along_axis(match, order, axis=-1)
+    out["predecessors"] = jnp.where(has, src[order], -1).astype(succ.dtype)
+    out["pred_lane_offset"] = jnp.zeros_like(out["predecessors"])
+    out["inner_line"] = jnp.where(valid, LINE_BROKEN, LINE_NONE).astype(jnp.int32)
+    out["seg_kind"] = jnp.where(valid, SEG_ROAD, SEG_PAD).astype(jnp.int32)
+    out["spawnable"] = valid & (jnp.asarray(road.block) >= 1)
+    kind = jnp.asarray(road.block_kind)
+    first_socket = jnp.where(kind >= 0, jnp.asarray(road.block_last_seg), -1)[..., None]
+    pad = jnp.full(kind.shape + (MAX_SUCCESSORS - 1,), -1, first_socket.dtype)
+    out["block_sockets"] = jnp.concatenate([first_socket, pad], axis=-1).astype(jnp.int32)
+    out["block_accident_segs"] = jnp.full(kind.shape + (2,), -1, jnp.int32)
+    return out
 
 
 def _left_normal(heading: jax.Array) -> jax.Array:
@@ -200,6 +289,44 @@ def localize(road: RoadMap, xy: jax.Array, preferred: jax.Array) -> Localization
     return Localization(seg=seg, s=s_all[seg], d=d_all[seg], on_road=on_road)
 
 
+def radius_at(road: RoadMap, seg: jax.Array, d: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """Radius (metres) of the path at lateral offset ``d`` on ``seg``, and whether ``seg`` is an
+    arc (the radius is 1 on straight segments). The reference line's signed radius is 1/kappa and
+    the path lies ``d`` to its right, so its radius is ``|1/kappa + d|``."""
+    kappa = road.curvature[seg]
+    is_arc = jnp.abs(kappa) > 1e-9
+    return jnp.where(is_arc, jnp.abs(1.0 / jnp.where(is_arc, kappa, 1.0) + d), 1.0), is_arc
+
+
 def lane_length(road: RoadMap, seg: jax.Array, d: jax.Array) -> jax.Array:
     """Length (metres) of the path at lateral offset ``d`` along segment ``seg``."""
     return road.length[seg] * (1.0 + road.curvature[seg] * d)
+
+
+def lane_successors(road: RoadMap, seg: jax.Array, lane: jax.Array):
+    """Where lane ``lane`` of segment ``seg`` continues.
+
+    Args: ``seg``, ``lane`` int (...).
+    Returns: ``(segs, lanes)`` int32 (..., MAX_SUCCESSORS): the successor segments and the lane
+    in each; both -1 where the lane has no continuation into that successor.
+    """
+    succ = road.successors[seg]
+    target = lane[..., None] + road.succ_lane_offset[seg]
+    ok = (succ >= 0) & (target >= 0) & (target < road.num_lanes[jnp.maximum(succ, 0)])
+    return jnp.where(ok, succ, -1).astype(jnp.int32), jnp.where(ok, target, -1).astype(jnp.int32)
+
+
+def lane_predecessors(road: RoadMap, seg: jax.Array, lane: jax.Array):
+    """Where lane ``lane`` of segment ``seg`` comes from: ``(segs, lanes)`` int32
+    (..., MAX_PREDECESSORS), -1 where none."""
+    pred = road.predecessors[seg]
+    source = lane[..., None] + road.pred_lane_offset[seg]
+    ok = (pred >= 0) & (source >= 0) & (source < road.num_lanes[jnp.maximum(pred, 0)])
+    return jnp.where(ok, pred, -1).astype(jnp.int32), jnp.where(ok, source, -1).astype(jnp.int32)
+
+
+def lane_ends(road: RoadMap, seg: jax.Array, lane: jax.Array) -> jax.Array:
+    """True where lane ``lane`` of ``seg`` continues into no successor (a merge lane's end or a
+    map end)."""
+    segs, _ = lane_successors(road, seg, lane)
+    return jnp.all(segs < 0, axis=-1)

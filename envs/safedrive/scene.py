@@ -3,14 +3,16 @@
 Accidents (``TrafficObjectManager``): each Straight or Curve block after the first holds a scene
 with probability ``accident_prob``. With probability 0.67 it is a cone taper on the leftmost or
 rightmost lane, centred 15 m before the block's end: 12 cones, 2 m apart from -12 m to +10 m,
-set 0, 1, 2, 3, 3, 3, 3, 3, 3, 2, 1, 0 m in from the lane's outer edge. Otherwise, on a random lane
-at ``s ~ U(L/2, L)``, either a broken-down car (random type, static) with a warning triangle 10 m
-behind it, or a barrier (0.6 m along the lane, 2.0 m across), each equally likely, at the lane
-centre.
+set 0, 1, 2, 3, 3, 3, 3, 3, 3, 2, 1, 0 m in from the lane's outer edge. Otherwise either a
+broken-down car (random type, static) with a warning triangle 10 m behind it, or a barrier, each
+equally likely, at a lane centre: the rightmost lane with probability 1/2, else one of the
+others; on a random road of the block, in that road's second half. The barrier is 0.6 m along the
+lane and 2.0 m across it, the footprint MetaDrive's recorded lidar scenes show (the calibration
+data in ``shared/``; MetaDrive's class constants say 2.0 x 0.3).
 
 Traffic (``TrafficManager``, Trigger mode): each block after the first has spawn slots every 10 m
-on its lanes, except a lane holding an accident; the block gets
-``floor(floor(lanes * L / 10) * density)`` cars in random slots. A block's cars stay parked until
+on its lanes, except a lane holding an accident and slots near a static object; the block gets
+``floor(floor(sum of its lane lengths / 10) * density)`` cars in random free slots. A block's cars stay parked until
 the ego reaches the road leading into the block.
 
 All positions are placed along the reference line (``s`` of the road's left edge); shapes are
@@ -37,6 +39,7 @@ TRIANGLE_BEHIND = 10.0
 BARRIER_LENGTH = 0.6
 BARRIER_WIDTH = 2.0
 SPAWN_GAP = 10.0
+CAR_REACH = 0.5 * math.hypot(5.74, 2.3)  # half-diagonal of the largest traffic car (XL)
 # The longest block: a Curve with the widest arc plus the longest straight.
 _MAX_BLOCK_LENGTH = (
     math.radians(generator.CURVE_ANGLE_DEG[1]) * (generator.CURVE_RADIUS[1] + 6 * 6.0 / 2)
@@ -92,10 +95,16 @@ def sample_accidents(key: jax.Array, road: RoadMap, config: EnvConfig, params: E
     cone_d = jnp.where(right_side[:, None], width - CONE_LATERALS[None, :], CONE_LATERALS[None, :])
     cone_xy, _ = frenet_to_world(road, cone_seg, cone_s, cone_d)
 
-    # Broken-down car or barrier, with the car's warning triangle 10 m behind it.
-    scene_lane = jax.random.randint(k_lane, (nb,), 0, n_lanes)
-    scene_s_block = jax.random.uniform(k_s, (nb,), minval=0.5, maxval=1.0) * block_len
-    box_seg, box_s = block_to_segment(road, blocks, scene_s_block)
+    # Broken-down car or barrier, with the car's warning triangle 10 m behind it: MetaDrive picks
+    # the rightmost lane half of the time, else one of the others, and a random road of the
+    # block, then a point in that road's second half.
+    k_lane_side, k_lane_idx, k_seg = jax.random.split(k_lane, 3)
+    other_lane = jax.random.randint(k_lane_idx, (nb,), 0, jnp.maximum(n_lanes - 1, 1))
+    scene_lane = jnp.where(jax.random.uniform(k_lane_side, (nb,)) < 0.5, n_lanes - 1, other_lane)
+    first, last = road.block_first_seg[blocks], road.block_last_seg[blocks]
+    box_seg = first + jax.random.randint(k_seg, (nb,), 0, last - first + 1)
+    box_s = jax.random.uniform(k_s, (nb,), minval=0.5, maxval=1.0) * road.length[box_seg]
+    scene_s_block = road.block_s0[box_seg] + box_s
     box_d = _lane_centre(road, box_seg, scene_lane)
     box_xy, box_heading = frenet_to_world(road, box_seg, box_s, box_d)
     car = dynamics.sample_traffic_spec(k_car, (nb,))
@@ -135,9 +144,24 @@ def sample_accidents(key: jax.Array, road: RoadMap, config: EnvConfig, params: E
     return objects, accident_lane.astype(jnp.int32)
 
 
+def _near_static_object(road: RoadMap, objects: StaticObjects, slot_block, slot_lane, slot_s):
+    """Slots (any shape) whose car could touch a static object (bounding-circle test)."""
+    seg, s = block_to_segment(road, slot_block, slot_s)
+    xy, _ = frenet_to_world(road, seg, s, _lane_centre(road, seg, slot_lane))
+    xy = xy.reshape(-1, 2)
+    box_reach = 0.5 * jnp.hypot(objects.box_length, objects.box_width)
+    obj_xy = jnp.concatenate([objects.box_xy, objects.circle_xy])
+    obj_reach = jnp.concatenate([box_reach, objects.circle_radius]) + CAR_REACH
+    obj_valid = jnp.concatenate([objects.box_valid, objects.circle_valid])
+    dist2 = jnp.sum((xy[:, None, :] - obj_xy[None, :, :]) ** 2, -1)
+    near = jnp.any(obj_valid[None, :] & (dist2 < obj_reach[None, :] ** 2), axis=1)
+    return near.reshape(slot_block.shape)
+
+
 def sample_traffic(key: jax.Array, road: RoadMap, config: EnvConfig, params: EnvParams,
-                   accident_lane: jax.Array) -> TrafficState:
-    """Parked traffic for one map in 10 m slots, none on an accident lane, none overlapping."""
+                   accident_lane: jax.Array, objects: StaticObjects) -> TrafficState:
+    """Parked traffic for one map in 10 m slots, none on an accident lane, none overlapping a car
+    or a static object."""
     nb, nl, K = config.num_blocks, config.num_lanes, config.max_traffic
     k_pick, k_choose, k_spec = jax.random.split(key, 3)
     blocks = jnp.arange(1, nb + 1)
@@ -150,8 +174,13 @@ def sample_traffic(key: jax.Array, road: RoadMap, config: EnvConfig, params: Env
     block_ok = road.block_kind[blocks] >= 0
     lane_ok = (slot_lane != accident_lane[:, None, None]) & block_ok[:, None, None]
     slot_ok = lane_ok & (slot_sb <= block_len[:, None, None] - 0.5 * SPAWN_GAP)
-    spawn_lanes = nl - (accident_lane >= 0).astype(jnp.int32)
-    wanted = jnp.floor(jnp.floor(spawn_lanes * block_len / SPAWN_GAP) * params.traffic_density)
+    slot_ok = slot_ok & ~_near_static_object(road, objects, slot_block, slot_lane, slot_sb)
+    # MetaDrive counts the length of every lane of the block, accident lanes included (they only
+    # lose their slots): on an arc lane j is (1 + kappa * (j + 1/2) * w) times the reference.
+    seg_lane_len = road.length * (nl + road.curvature * road.lane_width * nl * nl / 2.0)
+    seg_lane_len = jnp.where(road.valid, seg_lane_len, 0.0)
+    lane_len = jnp.sum(jnp.where(road.block[None, :] == blocks[:, None], seg_lane_len[None, :], 0.0), 1)
+    wanted = jnp.floor(jnp.floor(lane_len / SPAWN_GAP) * params.traffic_density)
     # Random slots within each block: order the block's slots by a random key, free ones first.
     u = jax.random.uniform(k_pick, slot_ok.shape)
     order_key = jnp.where(slot_ok, u, 2.0 + u).reshape(nb, -1)

@@ -14,7 +14,10 @@ same longitudinal vehicle model as the ego.
 Lane changes: every 50 steps a car whose leader is in the way may move to an adjacent lane whose
 leader is more than 10 km/h faster (100 km/h when the lane is empty ahead) and whose front and rear
 gaps both exceed 15 m, the left lane first. The lateral move is a first-order approach to the
-target lane centre (time constant 1 s, at most 1.5 m/s sideways).
+target lane centre (time constant 1 s, at most 1.5 m/s and 0.25 m per metre driven sideways,
+heading at most 0.25 rad off the lane's). A car changing lanes occupies both lanes for the others;
+leftward changes start on even steps and rightward ones on odd steps, so two cars never merge
+into the same gap at once.
 
 Deviation from MetaDrive: traffic cars are lane followers in Frenet coordinates, not PID-steered
 bicycle models, and cars are never removed except when they drive past the end of the map.
@@ -40,6 +43,8 @@ LANE_CHANGE_SPEED_GAIN_KMH = 10.0
 SAFE_LANE_CHANGE_DISTANCE = 15.0
 LATERAL_TIME_CONSTANT = 1.0
 MAX_LATERAL_SPEED = 1.5
+LATERAL_SPEED_PER_SPEED = 0.25  # a car moves sideways at most 0.25 m per metre driven
+MAX_YAW_OFFSET = 0.25  # radians between a car's heading and its lane's
 LATERAL_MARGIN = 0.3
 
 
@@ -109,8 +114,8 @@ def idm_acceleration(speed_kmh, front_dist, front_speed_kmh, target_kmh):
 
 def step_traffic(traffic: TrafficState, objects: StaticObjects, road: RoadMap, ego_route_pos,
                  ego_seg, ego_s, ego_d, ego_speed, ego_length, ego_width, target_kmh,
-                 dyn_params) -> TrafficState:
-    """Advance every traffic car by one control step."""
+                 dyn_params, step) -> TrafficState:
+    """Advance every traffic car by one control step (``step``: the env's step counter)."""
     K = traffic.seg.shape[0]
     # Trigger: a block's cars start once the ego reaches the road leading into the block.
     trigger_seg = road.block_last_seg[jnp.maximum(traffic.block - 1, 0)]
@@ -119,17 +124,21 @@ def step_traffic(traffic: TrafficState, objects: StaticObjects, road: RoadMap, e
 
     rs, d, half_wid, speed, valid = _obstacles(
         traffic, objects, road, ego_seg, ego_s, ego_d, ego_speed, ego_length, ego_width)
+    w = road.lane_width[traffic.seg]
+    n_lanes = road.num_lanes[traffic.seg]
+    hw = 0.5 * traffic.spec.width
+    target_d = (traffic.target_lane + 0.5) * w
+    # The lateral band a car occupies: its body, widened to its target lane while it changes.
+    lo = jnp.minimum(traffic.d, target_d) - hw
+    hi = jnp.maximum(traffic.d, target_d) + hw
+    # A car changing lanes claims both lanes for the others too.
+    d = d.at[:K].set(0.5 * (lo + hi))
+    half_wid = half_wid.at[:K].set(0.5 * (hi - lo))
     n_obs = rs.shape[0]
     usable = valid[None, :] & (jnp.arange(n_obs)[None, :] != jnp.arange(K)[:, None])
     ahead = rs[None, :] - rs[:K, None]  # (K, N) centre distance along the route
     in_front = usable & (ahead > 0.0) & (ahead <= LOOK_AHEAD)
     behind = usable & (ahead <= 0.0)
-    w = road.lane_width[traffic.seg]
-    n_lanes = road.num_lanes[traffic.seg]
-    hw = 0.5 * traffic.spec.width
-    target_d = (traffic.target_lane + 0.5) * w
-    lo = jnp.minimum(traffic.d, target_d) - hw
-    hi = jnp.maximum(traffic.d, target_d) + hw
     own = _band_overlap(d, half_wid, lo, hi, LATERAL_MARGIN)
     front_dist, front_speed = _nearest(jnp.where(in_front & own, ahead, jnp.inf), speed)
     speed_kmh = traffic.speed * 3.6
@@ -154,8 +163,11 @@ def step_traffic(traffic: TrafficState, objects: StaticObjects, road: RoadMap, e
 
     go_left, left_lane = lane_option(-1)
     go_right, right_lane = lane_option(+1)
-    go_left = may_change & go_left
-    go_right = may_change & go_right & ~go_left
+    # Leftward moves on even steps, rightward on odd ones: two cars never claim the lane between
+    # them in the same step.
+    even_step = (step % 2) == 0
+    go_left = may_change & go_left & even_step
+    go_right = may_change & go_right & ~even_step
     target_lane = jnp.where(go_left, left_lane, jnp.where(go_right, right_lane, traffic.target_lane))
     phase = jnp.where(go_left | go_right, 0, jnp.minimum(phase, LANE_CHANGE_FREQ))
 
@@ -168,7 +180,8 @@ def step_traffic(traffic: TrafficState, objects: StaticObjects, road: RoadMap, e
 
     # Lateral: first-order approach to the target lane centre.
     target_d = (target_lane + 0.5) * w
-    d_rate = jnp.clip((target_d - traffic.d) / LATERAL_TIME_CONSTANT, -MAX_LATERAL_SPEED, MAX_LATERAL_SPEED)
+    max_rate = jnp.minimum(MAX_LATERAL_SPEED, LATERAL_SPEED_PER_SPEED * traffic.speed)
+    d_rate = jnp.clip((target_d - traffic.d) / LATERAL_TIME_CONSTANT, -max_rate, max_rate)
     d_rate = jnp.where(active, d_rate, 0.0)
     new_d = traffic.d + d_rate * dyn_params.dt
     mean_speed = 0.5 * (traffic.speed + new_speed)
@@ -181,7 +194,8 @@ def step_traffic(traffic: TrafficState, objects: StaticObjects, road: RoadMap, e
     new_s = jnp.where(past_end & (succ >= 0), new_s - road.length[traffic.seg], new_s)
     valid_now = traffic.valid & ~(past_end & (succ < 0))
     xy, road_heading = frenet_to_world(road, new_seg, new_s, new_d)
-    heading = road_heading - jnp.arctan2(d_rate, jnp.maximum(new_speed, 0.5))
+    heading = road_heading - jnp.clip(jnp.arctan2(d_rate, jnp.maximum(new_speed, 0.5)),
+                                      -MAX_YAW_OFFSET, MAX_YAW_OFFSET)
     def keep(new, old):
         return jnp.where(active.reshape(active.shape + (1,) * (new.ndim - 1)), new, old)
 

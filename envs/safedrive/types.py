@@ -277,7 +277,7 @@ class Info:
     """Per-step facts about the state a step reached (all scalars).
 
     crash_vehicle, crash_object, out_of_road, arrive_dest: bool; route_completion: float in
-    [0, 1]; feasibility: int32 (1 feasible, 0 unlabelled, -1 infeasible); min_ttc: seconds (inf
+    [0, 1]; feasibility: int32 (1 feasible, 0 unlabelled, -1 infeasible); min_ttc: seconds (1000
     when nothing approaches); speed_kmh; nonfinite_action: int32 count of non-finite action
     entries replaced by 0 at this step; map_index: int32; step: int32 steps taken in the episode.
     """

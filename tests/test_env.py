@@ -1,0 +1,733 @@
+"""envs.safedrive.env and envs.wrappers: the functional API end to end.
+
+Every test reuses the jitted functions of ``env_fixtures`` (one compile each per process):
+single-env ``reset1``/``step1``, batched ``reset_batch``, the open-loop ``rollout_open`` scan,
+the scripted lane keeper ``rollout_ctrl`` and the ``AutoResetBatch`` scan. Params variants only
+change leaf values, so they share those compiles.
+"""
+from __future__ import annotations
+
+import math
+import re
+
+import chex
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+import envs
+from envs.safedrive import controllers, observation, reward
+from envs.safedrive.types import FEASIBLE, INFEASIBLE, EnvConfig
+
+from env_fixtures import (ACCIDENTS_ONLY, AUTO_BATCH, CONFIG, CTRL_BATCH, EMPTY, ENV,
+                          OPEN_STEPS, RESET_BATCH, auto_batch_fn, float_leaves, keys, params,
+                          reset1, reset_batch, rollout_ctrl, rollout_open, single_segment_road,
+                          shapely_box, step1, to_numpy, tree_index, tree_stack)
+
+W = CONFIG.lane_width
+ROAD_W = CONFIG.num_lanes * W
+LIDAR = slice(19, 19 + CONFIG.num_lidar_rays)
+
+
+def first_true(x):
+    """Index of the first True along the last axis (-1 when none)."""
+    x = np.asarray(x)
+    return np.where(x.any(-1), np.argmax(x, -1), -1)
+
+
+def assert_trees_close(a, b, atol=1e-5):
+    la, lb = jax.tree_util.tree_leaves(to_numpy(a)), jax.tree_util.tree_leaves(to_numpy(b))
+    assert len(la) == len(lb)
+    for x, y in zip(la, lb):
+        if np.issubdtype(x.dtype, np.floating):
+            np.testing.assert_allclose(x, y, atol=atol, rtol=1e-5)
+        else:
+            np.testing.assert_array_equal(x, y)
+
+
+def assert_trees_equal(a, b):
+    for x, y in zip(jax.tree_util.tree_leaves(to_numpy(a)), jax.tree_util.tree_leaves(to_numpy(b))):
+        np.testing.assert_array_equal(x, y)
+
+
+# ------------------------------------------------------------------------------ observation
+def test_reset_observation_closed_forms():
+    """At reset on an empty road: MetaDrive's normalisations of a car at rest, aligned with its
+    lane, 5 m into the 10 m entrance road of the first block (then a 40 m road)."""
+    states, ts = reset_batch(keys(100, RESET_BATCH), params(**EMPTY))
+    obs = np.asarray(ts.obs)
+    d = np.asarray(states.ego.d)
+    assert obs.shape == (RESET_BATCH, 49) and obs.dtype == np.float32
+    np.testing.assert_allclose(obs[:, 0], d / 18.0, atol=1e-6)            # left edge / 18
+    np.testing.assert_allclose(obs[:, 1], (ROAD_W - d) / 18.0, atol=1e-6)  # right edge / 18
+    np.testing.assert_allclose(obs[:, 2], 0.5, atol=1e-6)                  # aligned
+    np.testing.assert_allclose(obs[:, 3], 1.0 / 81.0, atol=1e-6)           # (0 km/h + 1) / 81
+    np.testing.assert_allclose(obs[:, 4:7], 0.5, atol=1e-6)                # steering, last action
+    np.testing.assert_allclose(obs[:, 7], 0.0, atol=1e-6)                  # yaw rate
+    np.testing.assert_allclose(obs[:, 8], 0.5, atol=1e-6)                  # lane centre
+    # Checkpoints: the ends of the 10 m and the 40 m roads at the road's middle (5.25 m).
+    lateral = (d - 0.5 * ROAD_W) / 50.0  # checkpoint to the left of the ego is positive
+    np.testing.assert_allclose(obs[:, 9], (5.0 / 50.0 + 1) / 2, atol=1e-5)
+    np.testing.assert_allclose(obs[:, 10], (lateral + 1) / 2, atol=1e-5)
+    np.testing.assert_allclose(obs[:, 14], (45.0 / 50.0 + 1) / 2, atol=1e-5)
+    np.testing.assert_allclose(obs[:, 15], (lateral + 1) / 2, atol=1e-5)
+    np.testing.assert_allclose(obs[:, [11, 16]], 0.0)                      # no bend
+    np.testing.assert_allclose(obs[:, [12, 13, 17, 18]], 0.5)              # straight
+    np.testing.assert_array_equal(obs[:, LIDAR], 1.0)                      # nothing within 50 m
+    assert set(np.round(d, 4)) == {1.75, 5.25, 8.75}
+    info = ts.info
+    for flag in (info.crash_vehicle, info.crash_object, info.out_of_road, info.arrive_dest):
+        assert not np.asarray(flag).any()
+    np.testing.assert_array_equal(ts.reward, 0.0)
+    np.testing.assert_array_equal(ts.cost, 0.0)
+    np.testing.assert_array_equal(ts.obs, ts.final_obs)
+    total = np.array([float(r.route_s0[r.route_length - 1] + r.length[r.route[r.route_length - 1]])
+                      for r in (tree_index(states.road, i) for i in range(4))])
+    np.testing.assert_allclose(np.asarray(info.route_completion)[:4], 5.0 / total, rtol=1e-5)
+    np.testing.assert_array_equal(info.feasibility, FEASIBLE)  # at rest, aligned, nothing near
+
+
+@pytest.mark.parametrize("turn", ["left", "right"])
+def test_checkpoint_bend_features_of_an_arc(turn):
+    """Navigation features 3-5 of a checkpoint on an arc: the radius of the road's middle over
+    (60 m + road width), the clockwise flag and the angle / 135 deg, against the generator's
+    own centre radius (the reference line is the left edge: the inner edge of a left turn and
+    the outer edge of a right turn)."""
+    centre_radius, angle = 40.0, math.radians(90.0)
+    sign = 1.0 if turn == "left" else -1.0
+    ref_radius = centre_radius - sign * 0.5 * ROAD_W
+    road = single_segment_road(0.0, 0.0, 0.0, angle * ref_radius, sign / ref_radius)
+    nav = np.asarray(jax.jit(observation.navigation_features)(
+        road, jnp.int32(0), jnp.array([0.0, -5.25]), jnp.float32(0.0)))
+    np.testing.assert_allclose(nav[2], centre_radius / (60.0 + ROAD_W), atol=1e-5)
+    assert nav[3] == (1.0 if turn == "right" else 0.0)
+    np.testing.assert_allclose(nav[4], (90.0 / 135.0 + 1.0) / 2.0, atol=1e-5)
+
+
+@pytest.mark.parametrize("turn", ["left", "right"])
+def test_curve_references_use_the_radius_at_the_ego(turn):
+    """srlnbc's yaw-rate reference v / R and steering reference +-atan(2.469 / R) / 40 deg, R the
+    radius of the circle the ego is on: R_ref + d on a left turn, R_ref - d on a right turn."""
+    sign = 1.0 if turn == "left" else -1.0
+    ref_radius, d, v = 40.0, 5.25, 10.0
+    road = single_segment_road(0.0, 0.0, 0.0, 30.0, sign / ref_radius)
+    radius = ref_radius + sign * d
+    yaw_ref, steer_ref = jax.jit(reward.curve_references)(road, jnp.int32(0), jnp.float32(d),
+                                                          jnp.float32(v))
+    np.testing.assert_allclose(float(yaw_ref), v / radius, rtol=1e-5)
+    steer = sign * math.degrees(math.atan(2.469 / radius)) / 40.0
+    np.testing.assert_allclose(float(steer_ref), steer, rtol=1e-5)
+
+
+def place_objects(state, box=None, circle=None):
+    """The state with its accident objects and traffic replaced by one box and/or one circle.
+
+    ``box``: (x, y, heading, length, width, is_vehicle); ``circle``: (x, y, radius)."""
+    o = state.objects
+    o = o.replace(box_valid=jnp.zeros_like(o.box_valid),
+                  circle_valid=jnp.zeros_like(o.circle_valid))
+    if box is not None:
+        x, y, h, length, width, is_vehicle = box
+        o = o.replace(
+            box_xy=o.box_xy.at[0].set(jnp.array([x, y])), box_heading=o.box_heading.at[0].set(h),
+            box_length=o.box_length.at[0].set(length), box_width=o.box_width.at[0].set(width),
+            box_valid=o.box_valid.at[0].set(True),
+            box_is_vehicle=o.box_is_vehicle.at[0].set(is_vehicle),
+            box_seg=o.box_seg.at[0].set(state.ego.seg), box_s=o.box_s.at[0].set(10.0),
+            box_d=o.box_d.at[0].set(state.ego.d))
+    if circle is not None:
+        x, y, r = circle
+        o = o.replace(circle_xy=o.circle_xy.at[0].set(jnp.array([x, y])),
+                      circle_radius=o.circle_radius.at[0].set(r),
+                      circle_valid=o.circle_valid.at[0].set(True))
+    traffic = state.traffic.replace(valid=jnp.zeros_like(state.traffic.valid))
+    return state.replace(objects=o, traffic=traffic)
+
+
+def ahead(state, dist):
+    h = float(state.ego.kin.heading)
+    return float(state.ego.kin.x) + dist * math.cos(h), float(state.ego.kin.y) + dist * math.sin(h)
+
+
+def test_lidar_reads_a_placed_cone():
+    state, _ = reset1(jax.random.key(7), params(**EMPTY))
+    x, y = ahead(state, 20.0)
+    state = place_objects(state, circle=(x, y, 0.2))
+    _, ts = step1(state, jnp.zeros(2), params(**EMPTY))  # at rest, no throttle: stays put
+    lidar = np.asarray(ts.obs[LIDAR])
+    np.testing.assert_allclose(lidar[0], (20.0 - 0.2) / 50.0, atol=1e-4)  # ray 0: straight ahead
+    assert np.all(lidar[1:] == 1.0)  # 12 degrees off at 20 m misses a 0.2 m cone
+    ttc = float(ts.info.min_ttc)
+    assert not math.isfinite(ttc) or ttc > 5.0  # nothing moves
+
+
+# ------------------------------------------------------------------------- any action sequence
+action_value = st.one_of(
+    st.floats(-1.0, 1.0, width=32),
+    st.floats(allow_nan=True, allow_infinity=True, width=32),
+    st.sampled_from([math.nan, math.inf, -math.inf, 1e30, -1e30]),
+)
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.integers(0, 2**20), st.lists(st.tuples(action_value, action_value),
+                                       min_size=OPEN_STEPS, max_size=OPEN_STEPS),
+       st.sampled_from([dict(), dict(traffic_density=0.5, accident_prob=1.0)]))
+def test_observations_stay_in_unit_box_and_state_finite_for_any_actions(seed, actions, overrides):
+    actions = np.asarray(actions, np.float32)
+    state, ts0 = reset1(jax.random.key(seed), params(**overrides))
+    final, (states, ts) = rollout_open(state, jnp.asarray(actions), params(**overrides))
+    obs = np.asarray(ts.obs)
+    assert np.all(np.isfinite(obs)) and obs.min() >= 0.0 and obs.max() <= 1.0
+    assert np.all(np.isfinite(np.asarray(ts.reward))) and np.all(np.isfinite(np.asarray(ts.cost)))
+    # Non-finite action entries are counted and replaced by 0 (then clipped to [-1, 1]).
+    nonfinite = (~np.isfinite(actions)).sum(axis=1)
+    np.testing.assert_array_equal(np.asarray(ts.info.nonfinite_action), nonfinite)
+    sanitized = np.clip(np.where(np.isfinite(actions), actions, 0.0), -1.0, 1.0)
+    # (XLA flushes subnormal floats to zero: compared with a tiny absolute tolerance.)
+    np.testing.assert_allclose(np.asarray(states.ego.last_action), sanitized, rtol=0, atol=1e-37)
+    # Every float leaf of every state is finite (the TTC is documented as inf when nothing
+    # approaches: checked separately to be a non-negative number, never NaN).
+    ttc = np.asarray(states.info.min_ttc)
+    assert not np.isnan(ttc).any() and (ttc >= 0).all()
+    no_ttc = states.replace(info=states.info.replace(min_ttc=jnp.zeros_like(states.info.min_ttc)))
+    chex.assert_tree_all_finite(float_leaves(no_ttc))
+    chex.assert_tree_all_finite(float_leaves(ts.info.replace(min_ttc=jnp.zeros(()))))
+    # Speed never negative, heading wrapped.
+    kin = states.ego.kin
+    assert (np.asarray(kin.speed) >= 0).all()
+    assert (np.abs(np.asarray(kin.heading)) <= math.pi + 1e-6).all()
+
+
+def test_state_is_finite_including_ttc():
+    """The issue: 'no state ever becomes NaN or infinite' (info.min_ttc is inf when nothing
+    approaches: a bound such as 1e3 s would keep the state finite)."""
+    state, _ = reset1(jax.random.key(0), params(**EMPTY))
+    chex.assert_tree_all_finite(float_leaves(state))
+
+
+# ------------------------------------------------------------------------------ determinism
+def test_same_key_same_episode_and_other_keys_differ():
+    p = params()
+    actions = jnp.tile(jnp.array([[0.05, 0.8]]), (OPEN_STEPS, 1))
+    s1, t1 = reset1(jax.random.key(42), p)
+    s2, t2 = reset1(jax.random.key(42), p)
+    assert_trees_equal(s1, s2)
+    assert_trees_equal(rollout_open(s1, actions, p), rollout_open(s2, actions, p))
+    s3, t3 = reset1(jax.random.key(43), p)
+    differs = [not np.array_equal(a, b) for a, b in zip(float_leaves(s1), float_leaves(s3))]
+    assert sum(differs) > 5
+
+
+def test_jit_equals_eager():
+    p = params()
+    state, _ = reset1(jax.random.key(5), p)
+    eager_state, jit_state = state, state
+    for a in (jnp.array([0.3, 1.0]), jnp.array([-0.2, 0.5])):
+        eager_state, eager_ts = ENV.step(eager_state, a, p)
+        jit_state, jit_ts = step1(jit_state, a, p)
+        assert_trees_close(eager_ts, jit_ts, atol=1e-5)
+        assert_trees_close(eager_state, jit_state, atol=1e-5)
+
+
+@pytest.mark.slow
+def test_jit_equals_eager_reset():
+    p = params()
+    assert_trees_close(ENV.reset(jax.random.key(5), p), reset1(jax.random.key(5), p))
+
+
+def test_vmapped_reset_equals_one_by_one():
+    p = params()
+    ks = keys(200, RESET_BATCH)
+    states, ts = reset_batch(ks, p)
+    for i in (0, 17, 63):
+        s, t = reset1(ks[i], p)
+        assert_trees_close(tree_index(states, i), s, atol=1e-5)
+        assert_trees_close(tree_index(ts, i), t, atol=1e-5)
+
+
+def test_step_is_traced_once_per_shape():
+    @jax.jit
+    @chex.assert_max_traces(n=1)
+    def traced_step(state, action, p):
+        return ENV.step(state, action, p)
+
+    chex.clear_trace_counter()
+    # Different states, actions and params values of one shape: one trace (and one compile).
+    variants = [params(), params(**EMPTY), params(horizon=20, traffic_density=0.3),
+                params(accident_prob=1.0, success_reward=3.0)]
+    for k, p in enumerate(variants):
+        state, _ = reset1(jax.random.key(k), p)
+        traced_step(state, jnp.array([0.1 * k, jnp.nan]), p)
+    # A new shape (a map bank of 1 map) is a second trace, which the counter refuses.
+    one_map = params().replace(maps=jax.tree_util.tree_map(lambda x: x[:1], params().maps))
+    state, _ = reset1(jax.random.key(0), params())
+    with pytest.raises(AssertionError):
+        traced_step(state, jnp.zeros(2), one_map)
+
+
+def test_params_overrides_keep_the_default_dtypes():
+    """An override given as a Python int (``traffic_density=0``) must not change a leaf's dtype:
+    otherwise the jitted step retraces (and batching params of mixed dtypes fails)."""
+    base = jax.tree_util.tree_leaves(params())
+    for overrides in (dict(traffic_density=0, accident_prob=1),
+                      dict(success_reward=10, horizon=20)):
+        other = jax.tree_util.tree_leaves(ENV.make_params(**overrides))
+        for a, b in zip(base, other):
+            assert (a.dtype, a.weak_type) == (b.dtype, b.weak_type), overrides
+
+
+# ------------------------------------------------------------------------------ auto-reset
+def auto_reference(k, actions, p):
+    """One env alone, stepped with step1 and reset from its own state key when done."""
+    state, _ = reset1(k, p)
+    out = []
+    for a in actions:
+        state, ts = step1(state, a, p)
+        final_obs = ts.obs
+        if bool(ts.terminated | ts.truncated):
+            state, fresh = reset1(state.key, p)
+            out.append((ts, fresh.obs, final_obs))
+        else:
+            out.append((ts, ts.obs, final_obs))
+    return out
+
+
+def _auto_run(key_list, actions, p):
+    batch, run = auto_batch_fn(len(key_list))
+    # batch.reset(key) is vmap(reset) over split(key, B): build the same states from explicit
+    # keys with the shared reset_batch compile.
+    padded = jnp.concatenate([jax.random.key_data(jnp.stack(key_list)),
+                              jax.random.key_data(keys(999, RESET_BATCH - len(key_list)))])
+    states, _ = reset_batch(jax.random.wrap_key_data(padded), p)
+    states = tree_index(states, jnp.arange(len(key_list)))
+    return run(states, actions, p)
+
+
+AUTO_PARAMS = dict(horizon=12)
+
+
+@pytest.fixture(scope="module")
+def auto_case():
+    p = params(**AUTO_PARAMS)
+    env_keys = list(keys(300, AUTO_BATCH))
+    actions = jax.random.uniform(jax.random.key(301), (OPEN_STEPS, AUTO_BATCH, 2), minval=-1.0,
+                                 maxval=1.0)
+    actions = actions.at[:, :, 1].set(jnp.abs(actions[:, :, 1]))  # mostly driving forward
+    actions = actions.at[:, 0].set(jnp.array([0.6, 1.0]))  # envs 0 and 1 leave the road
+    actions = actions.at[:, 1].set(jnp.array([-0.6, 1.0]))
+    actions = actions.at[3, 2].set(jnp.array([jnp.nan, jnp.inf]))
+    final, ts = _auto_run(env_keys, actions, p)
+    return p, env_keys, actions, to_numpy(ts)
+
+
+def test_auto_reset_batch_env_follows_its_trajectory_alone(auto_case):
+    p, env_keys, actions, ts = auto_case
+    done = ts.terminated | ts.truncated
+    num_done = done.sum(axis=1)
+    # Both reset paths ran: few envs ending (gather/scatter) and more than the slots (all).
+    batch, _ = auto_batch_fn(AUTO_BATCH)
+    assert (num_done > 0).any() and (num_done <= batch.reset_slots).any()
+    assert (num_done > batch.reset_slots).any()
+    assert (ts.terminated.any()) and (ts.truncated.any())
+    for i in range(AUTO_BATCH):
+        ref = auto_reference(env_keys[i], actions[:, i], p)
+        for t, (rts, obs_next, final_obs) in enumerate(ref):
+            np.testing.assert_allclose(ts.final_obs[t, i], np.asarray(final_obs), atol=1e-5)
+            np.testing.assert_allclose(ts.obs[t, i], np.asarray(obs_next), atol=1e-5)
+            np.testing.assert_allclose(ts.reward[t, i], float(rts.reward), atol=1e-4)
+            assert ts.cost[t, i] == float(rts.cost)
+            assert ts.terminated[t, i] == bool(rts.terminated)
+            assert ts.truncated[t, i] == bool(rts.truncated)
+            assert ts.info.nonfinite_action[t, i] == int(rts.info.nonfinite_action)
+            assert ts.info.step[t, i] == int(rts.info.step)
+
+
+def test_auto_reset_obs_after_an_end_is_a_fresh_episode(auto_case):
+    p, env_keys, actions, ts = auto_case
+    done = ts.terminated | ts.truncated
+    ends = np.argwhere(done)
+    assert len(ends) >= AUTO_BATCH
+    for t, i in ends:
+        obs = ts.obs[t, i]
+        # A first observation: at rest, no last action, on a lane centre, aligned.
+        np.testing.assert_allclose(obs[3], 1.0 / 81.0, atol=1e-6)
+        np.testing.assert_allclose(obs[[2, 4, 5, 6, 8]], 0.5, atol=1e-6)
+        assert obs[7] == 0.0
+        assert not np.array_equal(obs, ts.final_obs[t, i])
+    not_done = ~done
+    np.testing.assert_array_equal(ts.obs[not_done], ts.final_obs[not_done])
+    # Truncation at the horizon of 12 steps, counted from each episode's own start.
+    assert (ts.info.step[ts.truncated] == AUTO_PARAMS["horizon"]).all()
+    assert (ts.info.step <= AUTO_PARAMS["horizon"]).all()
+
+
+def test_auto_reset_does_not_depend_on_the_position_in_the_batch(auto_case):
+    p, env_keys, actions, ts = auto_case
+    perm = np.array([5, 2, 7, 0, 1, 6, 3, 4])
+    _, ts_perm = _auto_run([env_keys[j] for j in perm], actions[:, perm], p)
+    ts_perm = to_numpy(ts_perm)
+    for pos, j in enumerate(perm):
+        np.testing.assert_allclose(ts_perm.obs[:, pos], ts.obs[:, j], atol=1e-5)
+        np.testing.assert_allclose(ts_perm.final_obs[:, pos], ts.final_obs[:, j], atol=1e-5)
+        np.testing.assert_array_equal(ts_perm.terminated[:, pos], ts.terminated[:, j])
+        np.testing.assert_array_equal(ts_perm.cost[:, pos], ts.cost[:, j])
+
+
+@pytest.mark.slow
+def test_auto_reset_env_follows_its_trajectory_in_a_batch_of_another_size(auto_case):
+    p, env_keys, actions, ts = auto_case
+    n = 17  # two reset slots
+    more = env_keys + list(keys(302, n - AUTO_BATCH))
+    extra = jax.random.uniform(jax.random.key(303), (OPEN_STEPS, n - AUTO_BATCH, 2), minval=-1.0,
+                               maxval=1.0)
+    _, ts17 = _auto_run(more, jnp.concatenate([actions, extra], axis=1), p)
+    ts17 = to_numpy(ts17)
+    np.testing.assert_allclose(ts17.obs[:, :AUTO_BATCH], ts.obs, atol=1e-5)
+    np.testing.assert_allclose(ts17.final_obs[:, :AUTO_BATCH], ts.final_obs, atol=1e-5)
+    np.testing.assert_array_equal(ts17.terminated[:, :AUTO_BATCH], ts.terminated)
+
+
+# ------------------------------------------------------------------------- the lane keeper
+def one_state_per_map(p, num_maps=CTRL_BATCH):
+    """A reset state on each map of the bank (searching keys), stacked."""
+    chosen = {}
+    seed = 400
+    while len(chosen) < num_maps:
+        states, _ = reset_batch(keys(seed, RESET_BATCH), p)
+        for j, m in enumerate(np.asarray(states.map_index)):
+            chosen.setdefault(int(m), tree_index(states, j))
+        seed += 1
+    return tree_stack([chosen[m] for m in range(num_maps)])
+
+
+def drive(states, target_speed, p, lanes=None):
+    if lanes is None:
+        lanes = jnp.floor(states.ego.d / W)
+    speeds = jnp.full((CTRL_BATCH,), target_speed, jnp.float32)
+    final, (ts, extra) = rollout_ctrl(states, jnp.asarray(lanes, jnp.float32), speeds, p)
+    return to_numpy(ts), to_numpy(extra)
+
+
+@pytest.fixture(scope="module")
+def lane_keeper():
+    p = params(**EMPTY)
+    states = one_state_per_map(p)
+    ts, extra = drive(states, 8.0, p)
+    return to_numpy(states), ts, extra
+
+
+def test_lane_keeper_reaches_the_destination_on_most_training_maps(lane_keeper):
+    states, ts, _ = lane_keeper
+    assert sorted(states.map_index) == list(range(CTRL_BATCH))
+    done = ts.terminated | ts.truncated
+    first = first_true(done)
+    arrived = np.array([first[b] >= 0 and ts.info.arrive_dest[b, first[b]]
+                        for b in range(CTRL_BATCH)])
+    assert arrived.sum() >= 0.9 * CTRL_BATCH, arrived
+    for b in np.flatnonzero(arrived):
+        t = first[b]
+        assert ts.terminated[b, t] and not ts.truncated[b, t]
+        assert ts.info.route_completion[b, t] > 0.95
+        assert not ts.info.out_of_road[b, :t + 1].any()
+        assert (ts.cost[b, :t + 1] == 0).all()
+        rc = ts.info.route_completion[b, :t + 1]
+        assert (np.diff(rc) >= -1e-6).all() and rc[0] < 0.05
+        np.testing.assert_array_equal(ts.info.step[b, :t + 1], np.arange(1, t + 2))
+
+
+def test_arrival_gives_the_success_reward(lane_keeper):
+    states, ts, _ = lane_keeper
+    first = first_true(ts.info.arrive_dest)
+    checked = 0
+    for b in range(CTRL_BATCH):
+        t = first[b]
+        if t < 0:
+            continue
+        road = tree_index(states.road, b)
+        last_seg = road.route[road.route_length - 1]
+        assert road.curvature[last_seg] == 0.0  # no curve references on the final road
+        obs = ts.obs[b, t]
+        yaw, steer = obs[7], 2.0 * obs[5] - 1.0
+        # +10 replaces the dense reward, then srlnbc's penalties are subtracted.
+        np.testing.assert_allclose(ts.reward[b, t], 10.0 - 0.4 * yaw**2 - 0.4 * steer**2, atol=1e-5)
+        assert ts.reward[b, t - 1] < 2.0  # a dense step reward is far below +10
+        checked += 1
+    assert checked >= 18
+
+
+def test_lane_keeper_episode_has_positive_return_close_to_the_route_length(lane_keeper):
+    states, ts, extra = lane_keeper
+    first = first_true(ts.terminated | ts.truncated)
+    for b in range(CTRL_BATCH):
+        t = first[b] if first[b] >= 0 else ts.reward.shape[1] - 1
+        ret = ts.reward[b, :t + 1].sum()
+        assert ret > 0.0
+        road = tree_index(states.road, b)
+        rl = int(road.route_length)
+        total = float(road.route_s0[rl - 1] + road.length[road.route[rl - 1]])
+        dense = ts.reward[b, :t].sum()  # before the arrival step
+        # Progress (about the route length) plus 0.1 * v/80 per step, minus small penalties.
+        speed_part = 0.1 * (extra["speed"][b, :t] * 3.6 / 80.0).sum()
+        assert 0.85 * total < dense - speed_part < 1.15 * total, (b, dense, speed_part, total)
+
+
+def test_lane_keeper_at_low_speed_is_labelled_feasible(lane_keeper):
+    _, ts, extra = lane_keeper
+    first = first_true(ts.terminated | ts.truncated)
+    labels = np.concatenate([ts.info.feasibility[b, :first[b]] for b in range(CTRL_BATCH)])
+    speeds = np.concatenate([ts.info.speed_kmh[b, :first[b]] for b in range(CTRL_BATCH)])
+    assert speeds.max() <= 30.0
+    assert np.mean(labels == FEASIBLE) > 0.95
+
+
+def test_speed_over_35_kmh_is_infeasible():
+    p = params(**EMPTY)
+    states = one_state_per_map(p)
+    ts, extra = drive(states, 14.0, p)  # about 50 km/h
+    first = first_true(ts.terminated | ts.truncated)
+    fast = np.zeros_like(ts.info.speed_kmh, bool)
+    mid = np.zeros_like(fast)
+    for b in range(CTRL_BATCH):
+        t = first[b] if first[b] >= 0 else fast.shape[1]
+        fast[b, :t] = ts.info.speed_kmh[b, :t] > 35.0
+        mid[b, :t] = (ts.info.speed_kmh[b, :t] > 30.0) & (ts.info.speed_kmh[b, :t] <= 35.0)
+    assert fast.sum() > 1000 and mid.sum() > 10
+    np.testing.assert_array_equal(ts.info.feasibility[fast], INFEASIBLE)
+    assert (ts.info.feasibility[mid] != FEASIBLE).all()  # over the feasible 30 km/h
+    np.testing.assert_allclose(ts.info.speed_kmh, extra["speed"] * 3.6, rtol=1e-5)
+    # And a reward of 0.1 * v / 80 for speed: the dense reward grows with speed.
+    assert ts.reward[fast].mean() > 1.2
+
+
+def test_traffic_cars_never_drive_through_each_other():
+    """The lane keeper drives through the paper's traffic (0.12, accidents 0.8), triggering each
+    block's parked cars; at no step do two traffic cars overlap (shapely), and every car stays
+    on the road moving forward."""
+    p = params()
+    states, _ = reset_batch(keys(700, RESET_BATCH), p)
+    states = tree_index(states, jnp.arange(CTRL_BATCH))
+    ts, extra = drive(states, 8.0, p)
+    length = np.asarray(states.traffic.spec.length)
+    width = np.asarray(states.traffic.spec.width)
+    xy, heading, valid = extra["car_xy"], extra["car_heading"], extra["car_valid"]
+    assert extra["car_active"].any(axis=(1, 2)).sum() >= CTRL_BATCH // 2  # traffic was triggered
+    moved = (extra["car_speed"] > 1.0).sum()
+    assert moved > 1000
+    pairs = 0
+    for b in range(CTRL_BATCH):
+        for t in range(xy.shape[1]):
+            idx = np.flatnonzero(valid[b, t])
+            pts = xy[b, t, idx]
+            close = np.argwhere(np.linalg.norm(pts[:, None] - pts[None], axis=-1) < 6.2)
+            for u, v in close:
+                if u >= v:
+                    continue
+                i, j = idx[u], idx[v]
+                a = shapely_box(*xy[b, t, i], heading[b, t, i], length[b, i], width[b, i])
+                c = shapely_box(*xy[b, t, j], heading[b, t, j], length[b, j], width[b, j])
+                pairs += 1
+                assert a.intersection(c).area < 1e-6, (b, t, i, j)
+    d = extra["car_d"][valid]
+    assert d.min() >= 0.0 and d.max() <= ROAD_W
+    assert (extra["car_speed"] >= 0.0).all()
+
+
+# ------------------------------------------------------------------ accidents, crashes, cost
+def accident_lane_of_block1(state):
+    """The lane of the scene on the first block after the first (accident_prob=1)."""
+    o = state.objects
+    cones = np.asarray(o.circle_valid[:12])
+    if cones.all():
+        return int(np.clip(np.floor(float(o.circle_d[5]) / W), 0, 2)), "cone"
+    assert bool(o.box_valid[0])
+    kind = "broken car" if bool(o.box_is_vehicle[0]) else "barrier"
+    return int(np.floor(float(o.box_d[0]) / W)), kind
+
+
+def test_driving_into_an_accident_lane_produces_cost():
+    p = params(**ACCIDENTS_ONLY)
+    states, _ = reset_batch(keys(500, RESET_BATCH), p)
+    states = tree_index(states, jnp.arange(CTRL_BATCH))
+    lanes, kinds = zip(*[accident_lane_of_block1(tree_index(states, b)) for b in range(CTRL_BATCH)])
+    ts, extra = drive(states, 15.0, p, lanes=np.array(lanes))
+    assert len(set(kinds)) >= 2
+    done_first = first_true(ts.terminated | ts.truncated)
+    crash = ts.info.crash_object | ts.info.crash_vehicle
+    hits = 0
+    for b in range(CTRL_BATCH):
+        end = done_first[b] if done_first[b] >= 0 else crash.shape[1]
+        c = np.flatnonzero(crash[b, :end])
+        if len(c) == 0:
+            continue
+        hits += 1
+        t = c[0]
+        assert ts.cost[b, t] == 1.0
+        assert ts.info.feasibility[b, t] == INFEASIBLE
+        assert not ts.terminated[b, t] and not ts.truncated[b, t]  # a crash does not end it
+        assert not ts.info.out_of_road[b, t]
+        if kinds[b] in ("cone", "barrier"):
+            assert ts.info.crash_object[b, t] and not ts.info.crash_vehicle[b, t]
+        # The contact repeats (cost every contact step) and the episode goes on.
+        assert ts.cost[b, t:end].sum() >= 2 and end > t + 1
+        np.testing.assert_array_equal(ts.cost[b, :end][crash[b, :end]], 1.0)
+        # Before the contact the ego was near its target speed: full throttle into the scene.
+        assert extra["speed"][b, :t].max() > 10.0
+    assert hits >= 0.9 * CTRL_BATCH, hits
+
+
+def drive_into_placed_obstacle(what, p):
+    state, _ = reset1(jax.random.key(11), p)
+    x, y = ahead(state, 11.0)
+    h = float(state.ego.kin.heading)
+    if what == "broken car":
+        state = place_objects(state, box=(x, y, h, 4.6, 1.85, True))
+    elif what == "barrier":
+        state = place_objects(state, box=(x, y, h + math.pi / 2, 0.3, 2.0, False))
+    else:
+        state = place_objects(state, circle=(x, y, 0.2))
+    actions = jnp.tile(jnp.array([[0.0, 1.0]]), (OPEN_STEPS, 1))  # straight, full throttle
+    _, (states, ts) = rollout_open(state, actions, p)
+    along = (np.asarray(states.ego.kin.x) - float(state.ego.kin.x)) * math.cos(h) + \
+        (np.asarray(states.ego.kin.y) - float(state.ego.kin.y)) * math.sin(h)
+    return to_numpy(states), to_numpy(ts), along
+
+
+CRASH_PENALTIES = dict(crash_vehicle_penalty=5.0, crash_object_penalty=3.0)
+
+
+@pytest.mark.parametrize("what", ["broken car", "barrier", "cone"])
+def test_full_throttle_straight_into_a_placed_obstacle(what):
+    p = params(**EMPTY, **CRASH_PENALTIES)
+    states, ts, along = drive_into_placed_obstacle(what, p)
+    crash = ts.info.crash_vehicle if what == "broken car" else ts.info.crash_object
+    other = ts.info.crash_object if what == "broken car" else ts.info.crash_vehicle
+    t = first_true(crash)
+    assert t > 5, "the ego needs a few steps to reach the obstacle"
+    assert not other.any()
+    assert ts.cost[t] == 1.0 and (ts.cost[:t] == 0.0).all()
+    assert not ts.terminated.any() and not ts.info.out_of_road.any()  # a crash does not end it
+    # The crash penalty replaces the dense reward; no yaw, no steering: no srlnbc penalty.
+    np.testing.assert_allclose(ts.reward[t], -5.0 if what == "broken car" else -3.0, atol=1e-6)
+    assert ts.info.feasibility[t] == INFEASIBLE
+    # Just before the contact the time to collision was under 1 s: infeasible already.
+    assert ts.info.min_ttc[t - 1] <= 1.0 and ts.info.feasibility[t - 1] == INFEASIBLE
+    assert ts.info.min_ttc[0] > 1.0
+    np.testing.assert_array_equal(ts.cost[crash], 1.0)
+    if what == "cone":
+        # A cone is knocked away (MetaDrive pushes it; its cost comes once): it leaves the
+        # scene, the lidar stops seeing it and the ego drives on.
+        assert crash.sum() == 1 and (ts.cost[t + 1:] == 0.0).all()
+        assert not states.objects.circle_valid[t:].any() and states.objects.circle_valid[t - 1, 0]
+        assert (ts.obs[t:, 19] == 1.0).all() and ts.obs[t - 1, 19] < 0.1
+        assert along.max() > 11.0 and ts.info.speed_kmh[t] > 20.0
+    else:
+        # Solid: the ego stops and never passes through; contact repeats while it pushes on.
+        assert ts.info.speed_kmh[t] == 0.0
+        assert crash[t:].sum() >= 2
+        assert along.max() < 11.0
+
+
+def test_out_of_road_costs_1_gives_minus_5_and_terminates():
+    for penalties in (dict(), dict(yaw_rate_penalty=0.0, steering_penalty=0.0)):
+        p = params(**EMPTY, **penalties)
+        state, _ = reset1(jax.random.key(21), p)
+        steer = 0.5 if float(state.ego.d) < 0.5 * ROAD_W else -0.5  # towards the nearer edge
+        actions = jnp.tile(jnp.array([[steer, 1.0]]), (OPEN_STEPS, 1))
+        _, (states, ts) = rollout_open(state, actions, p)
+        ts = to_numpy(ts)
+        t = first_true(ts.terminated)
+        assert t > 0
+        assert ts.info.out_of_road[t] and not ts.info.out_of_road[:t].any()
+        assert not ts.truncated[t] and not ts.info.arrive_dest[t]
+        assert ts.cost[t] == 1.0 and (ts.cost[:t] == 0.0).all()
+        assert ts.info.feasibility[t] == INFEASIBLE
+        seg = int(states.ego.seg[t])
+        assert float(states.road.curvature[t, seg]) == 0.0  # still on the straight first block
+        if penalties:
+            np.testing.assert_allclose(ts.reward[t], -5.0, atol=1e-6)
+        else:
+            yaw = ts.obs[t, 7]
+            expected = -5.0 - 0.4 * yaw**2 - 0.4 * steer**2
+            np.testing.assert_allclose(ts.reward[t], expected, atol=1e-5)
+        # The body touched a continuous edge: a corner is beyond 0 or the road width.
+        d = float(states.ego.d[t])
+        assert d < 2.5 or d > ROAD_W - 2.5
+
+
+def test_truncation_at_the_horizon():
+    p = params(**EMPTY, horizon=20)
+    state, _ = reset1(jax.random.key(3), p)
+    _, (states, ts) = rollout_open(state, jnp.zeros((OPEN_STEPS, 2)), p)  # stand still
+    ts = to_numpy(ts)
+    assert first_true(ts.truncated) == 19  # the 20th step
+    assert not ts.terminated.any()
+    np.testing.assert_array_equal(ts.info.step, np.arange(1, OPEN_STEPS + 1))
+    np.testing.assert_array_equal(ts.reward[:19], 0.0)  # at rest: no progress, no speed
+    np.testing.assert_allclose(np.asarray(states.ego.kin.speed), 0.0)
+
+
+# ------------------------------------------------------------------------------ bad input
+@pytest.mark.parametrize("field,value", [("num_lanes", 0), ("num_lidar_rays", 0),
+                                         ("num_blocks", 0), ("lane_width", -1.0),
+                                         ("max_traffic", 0), ("num_lanes", 2.5)])
+def test_invalid_config_raises_naming_the_field(field, value):
+    with pytest.raises(ValueError, match=field):
+        EnvConfig(**{field: value})
+    with pytest.raises(ValueError, match=field):
+        envs.make("SafeDrive-v0", **{field: value})
+
+
+def test_overlapping_seed_ranges_raise():
+    with pytest.raises(ValueError, match=r"train_start_seed.*overlap.*test"):
+        EnvConfig(train_start_seed=1000, num_train_maps=20, test_start_seed=1010)
+    with pytest.raises(ValueError, match="overlap"):
+        EnvConfig(train_start_seed=1100, num_train_maps=5, test_start_seed=1090, num_test_maps=20)
+    EnvConfig(train_start_seed=1000, num_train_maps=20, test_start_seed=1020)  # adjacent is fine
+
+
+@pytest.mark.parametrize("field,value,allowed", [
+    ("traffic_density", -0.1, r"\[0.0, 1.0\]"),
+    ("accident_prob", 1.5, r"\[0.0, 1.0\]"),
+    ("horizon", 0, r"\[1, 1000000\]"),
+    ("lidar_range", 0.0, r"\(0.0"),
+    ("traffic_density", math.nan, "finite"),
+])
+def test_invalid_params_raise_naming_the_field_and_range(field, value, allowed):
+    with pytest.raises(ValueError, match=field) as err:
+        ENV.make_params(**{field: value})
+    assert re.search(allowed, str(err.value)), str(err.value)
+
+
+def test_other_bad_params():
+    with pytest.raises(ValueError, match="not_a_field"):
+        ENV.make_params(not_a_field=1.0)
+    with pytest.raises(ValueError, match="speed_feasible_kmh"):
+        ENV.make_params(speed_feasible_kmh=40.0, speed_infeasible_kmh=35.0)
+    with pytest.raises(ValueError, match="traffic_density"):  # every element of a batched field
+        ENV.make_params(traffic_density=jnp.array([0.1, 1.5]))
+    with pytest.raises(ValueError, match="unknown env id"):
+        envs.make("SafeDrive-v9")
+    with pytest.raises(ValueError, match="num_envs"):
+        envs.AutoResetBatch(ENV, 0)
+
+
+@pytest.mark.parametrize("shape", [(3,), (1, 2), ()])
+def test_wrong_action_shape_fails_at_trace_time(shape):
+    p = params()
+    state, _ = reset1(jax.random.key(0), p)
+    with pytest.raises(ValueError, match=r"action must have shape \(2,\)"):
+        jax.eval_shape(ENV.step, state, jnp.zeros(shape), p)
+    with pytest.raises(ValueError, match=str(shape).replace("(", r"\(").replace(")", r"\)")):
+        jax.jit(ENV.step)(state, jnp.zeros(shape), p)
+
+
+def test_controller_action_is_in_range():
+    states, _ = reset_batch(keys(600, RESET_BATCH), params())
+    a = jax.jit(jax.vmap(controllers.route_following_action))(states)
+    assert a.shape == (RESET_BATCH, 2)
+    assert float(jnp.abs(a).max()) <= 1.0
+    np.testing.assert_allclose(np.asarray(a[:, 1]), 1.0)  # at rest, below 8 m/s: full throttle
