@@ -1,0 +1,106 @@
+"""A trained policy as one ``.npz`` file and a pure-numpy ``act(obs)`` that needs no JAX.
+
+The file holds the weights of the policy-mean MLP (tanh hidden layers, linear output), the
+Gaussian log standard deviation (kept for reference; ``act`` is deterministic), and a JSON header
+with the architecture and what the observation must be: no pickle anywhere (it loads with
+``allow_pickle=False``). The policy needs no observation normalisation (SafeDrive observations
+already lie in [0, 1]); the action is the mean, clipped to [-1, 1], as in evaluation.
+
+Any simulator that produces the same 49-d observation can be driven with it, MetaDrive's
+``SafeMetaDriveEnv`` with a 30-laser lidar among them::
+
+    from lstc_jax.portable_policy import NumpyPolicy
+    policy = NumpyPolicy.load("policy.npz")
+    action = policy.act(obs)          # obs (49,) or (B, 49) -> (2,) or (B, 2)
+
+This module imports only numpy and the standard library.
+"""
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+from typing import Any, Mapping
+
+import numpy as np
+
+FORMAT = "lstc-jax-policy-v1"
+
+
+def _dense_layers(policy_mean_params: Mapping[str, Any]) -> list[tuple[np.ndarray, np.ndarray]]:
+    """(kernel, bias) pairs in order from flax params ``{"params": {"Dense_0": ...}}``."""
+    tree = policy_mean_params.get("params", policy_mean_params)
+    names = sorted(tree, key=lambda n: int(n.rsplit("_", 1)[1]))
+    return [(np.asarray(tree[n]["kernel"], np.float32), np.asarray(tree[n]["bias"], np.float32))
+            for n in names]
+
+
+def export_policy(path, policy_mean_params, policy_log_std, observation_size: int,
+                  action_size: int, metadata: Mapping[str, Any] | None = None) -> Path:
+    """Write the policy to ``path`` (``.npz``) atomically; returns the path."""
+    layers = _dense_layers(policy_mean_params)
+    if layers[0][0].shape[0] != observation_size or layers[-1][0].shape[1] != action_size:
+        raise ValueError(
+            f"the policy maps {layers[0][0].shape[0]} -> {layers[-1][0].shape[1]}, not "
+            f"observation_size={observation_size} -> action_size={action_size}")
+    header = dict(format=FORMAT, activation="tanh", num_layers=len(layers),
+                  observation_size=int(observation_size), action_size=int(action_size),
+                  observation_normalisation="none", action="mean clipped to [-1, 1]",
+                  metadata=dict(metadata or {}))
+    arrays = {"header": np.frombuffer(json.dumps(header).encode("utf-8"), dtype=np.uint8),
+              "log_std": np.asarray(policy_log_std, np.float32)}
+    for i, (kernel, bias) in enumerate(layers):
+        arrays[f"layer{i}_kernel"] = kernel
+        arrays[f"layer{i}_bias"] = bias
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}.npz")
+    np.savez(tmp, **arrays)
+    os.replace(tmp, path)
+    return path
+
+
+class NumpyPolicy:
+    """The deterministic policy of an exported file, in numpy."""
+
+    def __init__(self, layers: list[tuple[np.ndarray, np.ndarray]], log_std: np.ndarray,
+                 header: dict[str, Any]):
+        self.layers = layers
+        self.log_std = log_std
+        self.header = header
+        self.observation_size = header["observation_size"]
+        self.action_size = header["action_size"]
+
+    @classmethod
+    def load(cls, path) -> "NumpyPolicy":
+        """Read and check a file written by ``export_policy``; ``ValueError`` if it is not one."""
+        try:
+            with np.load(path, allow_pickle=False) as data:
+                header = json.loads(bytes(data["header"]).decode("utf-8"))
+                if header.get("format") != FORMAT:
+                    raise ValueError(f"format {header.get('format')!r}, expected {FORMAT!r}")
+                layers = [(data[f"layer{i}_kernel"], data[f"layer{i}_bias"])
+                          for i in range(int(header["num_layers"]))]
+                log_std = data["log_std"]
+        except (OSError, KeyError, ValueError, json.JSONDecodeError) as error:
+            raise ValueError(f"{path} is not a portable lstc-jax policy: {error}") from None
+        width = header["observation_size"]
+        for i, (kernel, bias) in enumerate(layers):
+            if kernel.ndim != 2 or kernel.shape[0] != width or bias.shape != (kernel.shape[1],):
+                raise ValueError(f"{path} is not a portable lstc-jax policy: layer {i} has "
+                                 f"kernel {kernel.shape} and bias {bias.shape} after width {width}")
+            width = kernel.shape[1]
+        if width != header["action_size"]:
+            raise ValueError(f"{path}: the last layer gives {width} actions, the header says "
+                             f"{header['action_size']}")
+        return cls(layers, log_std, header)
+
+    def act(self, obs) -> np.ndarray:
+        """obs (D,) or (B, D) -> action (A,) or (B, A) in [-1, 1] (float32)."""
+        x = np.asarray(obs, np.float32)
+        if x.shape[-1] != self.observation_size:
+            raise ValueError(f"obs must have {self.observation_size} entries in its last axis, "
+                             f"got shape {x.shape}")
+        for kernel, bias in self.layers[:-1]:
+            x = np.tanh(x @ kernel + bias)
+        kernel, bias = self.layers[-1]
+        return np.clip(x @ kernel + bias, -1.0, 1.0).astype(np.float32)
