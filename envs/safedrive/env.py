@@ -58,11 +58,18 @@ class SafeDriveEnv(Environment[State, EnvParams]):
         c = self.config
         return _map_bank(start_seed, num_maps, c.num_blocks, c.num_lanes, c.lane_width, c.max_segments)
 
-    def make_params(self, test: bool = False, **overrides) -> EnvParams:
-        """``EnvParams`` on the training (or, with ``test=True``, the test) bank, validated."""
+    def make_params(self, test: bool = False, seeds: range | None = None, **overrides) -> EnvParams:
+        """``EnvParams`` on the training bank (``test=True``: the test bank; ``seeds``: maps of
+        those seeds), validated."""
         c = self.config
-        maps = (self._bank(c.test_start_seed, c.num_test_maps) if test
-                else self._bank(c.train_start_seed, c.num_train_maps))
+        if seeds is not None:
+            if not isinstance(seeds, range) or len(seeds) < 1 or seeds.step != 1 or seeds.start < 0:
+                raise ValueError(f"seeds must be a non-empty range of map seeds >= 0, got {seeds!r}")
+            maps = self._bank(seeds.start, len(seeds))
+        elif test:
+            maps = self._bank(c.test_start_seed, c.num_test_maps)
+        else:
+            maps = self._bank(c.train_start_seed, c.num_train_maps)
         unknown = set(overrides) - set(EnvParams.__dataclass_fields__) - {"maps", "dynamics"}
         if unknown:
             raise ValueError(f"unknown EnvParams field(s): {sorted(unknown)}")

@@ -1,0 +1,362 @@
+"""``python -m lstc_jax.train``: train PPO-LSTC (or a baseline) and evaluate it on the test maps.
+
+With no flags it trains ``lstc`` on SafeDrive-v0 with the paper's settings (1e7 steps, 20,000 per
+iteration) on the CPU. Every iteration's metrics go to ``OUT/metrics.csv`` and
+``OUT/metrics.jsonl`` as they come; ``OUT/config.json`` records the configuration and
+``OUT/checkpoint.msgpack`` the train state (every ``--checkpoint-every`` iterations, at the end,
+on Ctrl-C, and, when a loss or parameter turns non-finite, the last good state). ``--resume OUT``
+continues a run exactly where it stopped: the result equals the uninterrupted run's. At the end
+the deterministic policy is evaluated on the env's test params and a table is printed and saved
+to ``OUT/eval.txt`` and ``OUT/eval.json``.
+
+Exit status: 0 done, 1 stopped on a non-finite value, 2 bad flag or configuration, 130 Ctrl-C.
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import sys
+import time
+from pathlib import Path
+from typing import Any, Sequence
+
+import jax
+
+from lstc_jax import checkpoint as ckpt
+from lstc_jax import config as cfg
+from lstc_jax.env_factory import EnvSpec, make_env
+from lstc_jax.evaluation import format_table, group_statistics
+from lstc_jax.metrics_log import MetricsLog
+from lstc_jax.trainer import LOSS_METRICS, Trainer, iteration_key, run_keys
+
+CONFIG_NAME = "config.json"
+CONFIG_FORMAT = 1
+# Run settings a resumed run may change: they do not alter what the iterations compute.
+CHANGEABLE_ON_RESUME = frozenset(
+    {"total_steps", "checkpoint_every", "eval_groups", "eval_episodes_per_group", "eval_max_steps"})
+EVAL_KEY_INDEX = 2**31 - 1
+
+STATIC_HELP = {
+    "algo": f"algorithm: {', '.join(cfg.ALGORITHMS)}",
+    "num_envs": "environments stepped together",
+    "rollout_length": "steps per env per iteration (batch = num_envs * rollout_length)",
+    "num_epochs": "passes over the batch per iteration",
+    "num_minibatches": "minibatches per epoch (must divide the batch)",
+    "window_length": "n, steps in a short-term window (n+1 states)",
+    "hidden_size": "units per hidden layer",
+    "num_hidden_layers": "hidden layers per network",
+    "cost_window_episodes": "finished episodes that J_c and the logged episode stats average over",
+}
+HYPER_HELP = {
+    "learning_rate": "Adam step size of policy, value and cost value nets",
+    "validation_learning_rate": "Adam step size of the validation net",
+    "gamma": "discount of rewards and costs",
+    "gae_lambda": "GAE lambda",
+    "value_target_lambda": "lambda of the value targets (0 = TD(0), Eqs. 17-18)",
+    "clip_epsilon": "PPO ratio clip",
+    "entropy_coef": "entropy bonus weight",
+    "max_grad_norm": "gradient norm clip per network",
+    "init_log_std": "initial log std of the Gaussian policy",
+    "lambda_s_init": "initial short-term multiplier",
+    "lambda_l_init": "initial long-term multiplier",
+    "alpha_s": "short-term dual step size",
+    "alpha_l": "long-term dual step size",
+    "cost_limit": "b, bound on the mean episode cost",
+    "validation_margin": "hinge margin of the validation loss (0 = Eqs. 11-12)",
+}
+RUN_HELP = {
+    "env": "environment (SafeDrive-v0, gymnax:<id>, probe:<name>)",
+    "seed": "integer seed",
+    "total_steps": "env steps to train for (rounded up to whole iterations)",
+    "checkpoint_every": "iterations between checkpoints",
+    "eval_groups": "evaluation groups (0 skips the evaluation)",
+    "eval_episodes_per_group": "episodes per evaluation group",
+    "eval_max_steps": "step cap of an evaluation episode",
+}
+
+
+class NonFiniteError(RuntimeError):
+    """A loss or parameter became NaN or infinite."""
+
+
+def _int_arg(text: str) -> int:
+    """An integer, also written like 1e7."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+    if not value.is_integer():
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}")
+    return int(value)
+
+
+def _flag(name: str) -> str:
+    return "--" + name.replace("_", "-")
+
+
+def add_config_flags(parser: argparse.ArgumentParser, float_nargs: str | None = None) -> None:
+    """Add one flag per static, hyperparameter and run field; defaults are SUPPRESSed so the
+    parsed namespace holds only what was typed. ``float_nargs="+"`` lets each float take a list
+    (for sweeps)."""
+    static_defaults = cfg.StaticConfig()
+    group = parser.add_argument_group("algorithm and shapes")
+    for field in dataclasses.fields(cfg.StaticConfig):
+        default = getattr(static_defaults, field.name)
+        kind = str if isinstance(default, str) else _int_arg
+        choices = cfg.ALGORITHMS if field.name == "algo" else None
+        group.add_argument(_flag(field.name), dest=field.name, type=kind, choices=choices,
+                           help=f"{STATIC_HELP[field.name]} (default: {default})")
+    group = parser.add_argument_group("hyperparameters (floats)")
+    hyper_defaults = cfg.Hyperparams()
+    for name in cfg.HYPERPARAM_NAMES:
+        group.add_argument(_flag(name), dest=name, type=float, nargs=float_nargs,
+                           help=f"{HYPER_HELP[name]} (default: {getattr(hyper_defaults, name)})")
+    group = parser.add_argument_group("run")
+    run_defaults = cfg.RunConfig()
+    for field in dataclasses.fields(cfg.RunConfig):
+        if float_nargs and field.name == "seed":
+            continue
+        default = getattr(run_defaults, field.name)
+        kind = str if isinstance(default, str) else _int_arg
+        group.add_argument(_flag(field.name), dest=field.name, type=kind,
+                           help=f"{RUN_HELP[field.name]} (default: {default})")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="python -m lstc_jax.train", argument_default=argparse.SUPPRESS,
+        description="Train PPO-LSTC (or ppo, ppo_lag, lstc_short) and evaluate it on the test "
+                    "maps. Defaults are the paper's.")
+    add_config_flags(parser)
+    parser.add_argument("--out", type=Path, help="run folder (default: runs/<algo>-seed<seed>-<time>)")
+    parser.add_argument("--resume", type=Path, metavar="DIR",
+                        help="continue the run in DIR from its checkpoint (its configuration is kept)")
+    parser.add_argument("--no-progress", dest="no_progress", action="store_true",
+                        help="no progress bar")
+    return parser
+
+
+@dataclasses.dataclass(frozen=True)
+class RunPlan:
+    """A validated run: what to train, where, and whether it continues a checkpoint."""
+
+    static: cfg.StaticConfig
+    hparams: cfg.Hyperparams
+    run: cfg.RunConfig
+    out: Path
+    resume: bool
+
+
+def _split_given(given: dict[str, Any]):
+    static = {f.name: given[f.name] for f in dataclasses.fields(cfg.StaticConfig) if f.name in given}
+    hyper = {n: given[n] for n in cfg.HYPERPARAM_NAMES if n in given}
+    run = {f.name: given[f.name] for f in dataclasses.fields(cfg.RunConfig) if f.name in given}
+    return static, hyper, run
+
+
+def read_config(directory: Path) -> tuple[cfg.StaticConfig, cfg.Hyperparams, cfg.RunConfig]:
+    path = Path(directory) / CONFIG_NAME
+    if not path.is_file():
+        raise ValueError(f"--resume {directory}: no {CONFIG_NAME} there (not a run folder)")
+    data = json.loads(path.read_text())
+    try:
+        return (cfg.StaticConfig(**data["static"]), cfg.Hyperparams(**data["hparams"]),
+                cfg.RunConfig(**data["run"]))
+    except (KeyError, TypeError) as error:
+        raise ValueError(f"--resume {directory}: unreadable {CONFIG_NAME} ({error})") from None
+
+
+def write_config(directory: Path, plan: RunPlan) -> None:
+    data = {"format": CONFIG_FORMAT, "static": cfg.static_to_dict(plan.static),
+            "hparams": cfg.hyperparams_to_dict(plan.hparams), "run": cfg.run_to_dict(plan.run)}
+    ckpt.atomic_write_bytes(Path(directory) / CONFIG_NAME, (json.dumps(data, indent=2) + "\n").encode())
+
+
+def plan_from_args(given: dict[str, Any]) -> RunPlan:
+    """Turn parsed flags into a validated ``RunPlan``; ``ValueError`` names what is wrong."""
+    static_given, hyper_given, run_given = _split_given(given)
+    if "resume" in given:
+        directory = given["resume"]
+        if "out" in given and Path(given["out"]) != Path(directory):
+            raise ValueError("--out and --resume name different folders; a resumed run writes "
+                             "into its own folder")
+        static, hparams, run = read_config(directory)
+        stored = {**cfg.static_to_dict(static), **cfg.hyperparams_to_dict(hparams),
+                  **cfg.run_to_dict(run)}
+        for name, value in {**static_given, **hyper_given, **run_given}.items():
+            if name in CHANGEABLE_ON_RESUME:
+                continue
+            if value != stored[name]:
+                raise ValueError(
+                    f"{_flag(name)} {value} differs from the run in {directory} "
+                    f"({stored[name]}); a resumed run keeps its configuration")
+        run = dataclasses.replace(
+            run, **{k: v for k, v in run_given.items() if k in CHANGEABLE_ON_RESUME})
+        if not ckpt.has_checkpoint(directory):
+            raise ValueError(f"--resume {directory}: no {ckpt.CHECKPOINT_NAME} there")
+        out, resume = Path(directory), True
+    else:
+        static = cfg.StaticConfig(**static_given)
+        hparams = cfg.Hyperparams(**hyper_given)
+        run = cfg.RunConfig(**run_given)
+        if "out" in given:
+            out = Path(given["out"])
+        else:
+            stamp = time.strftime("%Y%m%d-%H%M%S")
+            out = Path("runs") / f"{static.algo}-seed{run.seed}-{stamp}"
+        if ckpt.has_checkpoint(out):
+            raise ValueError(f"--out {out} already holds a run; continue it with --resume {out}")
+        resume = False
+    cfg.validate_static(static)
+    cfg.validate_hyperparams(hparams)
+    cfg.validate_run(run, static)
+    return RunPlan(static, hparams, run, out, resume)
+
+
+_TRAINERS: dict[tuple[cfg.StaticConfig, str], Trainer] = {}
+
+
+def get_trainer(static: cfg.StaticConfig, env_name: str) -> tuple[Trainer, EnvSpec]:
+    """The ``Trainer`` of a config and env, built (and compiled) once per process."""
+    spec = make_env(env_name)
+    key = (static, env_name)
+    if key not in _TRAINERS:
+        _TRAINERS[key] = Trainer(static, spec.env, spec.train_params)
+    return _TRAINERS[key], spec
+
+
+@dataclasses.dataclass
+class RunResult:
+    """What a finished (or stopped) run leaves: exit status, last state, evaluation."""
+
+    status: int
+    train_state: Any
+    evaluation: dict[str, dict[str, float]] | None
+    out: Path
+
+
+def _postfix(metrics: dict[str, float]) -> dict[str, str]:
+    return {
+        "R": f"{metrics['episode_return']:.2f}", "succ": f"{metrics['success_rate']:.2f}",
+        "cost": f"{metrics['episode_cost']:.2f}", "feas": f"{metrics['feasible_state_rate']:.2f}",
+        "cum_cost": f"{metrics['cumulative_cost']:.0f}", "lam_s": f"{metrics['lambda_s']:.3f}",
+        "lam_l": f"{metrics['lambda_l']:.3f}",
+    }
+
+
+def _meta(plan: RunPlan, iteration: int) -> dict[str, Any]:
+    return {"iteration": iteration, "format": CONFIG_FORMAT, "algo": plan.static.algo,
+            "env": plan.run.env, "seed": plan.run.seed}
+
+
+def _evaluate(trainer: Trainer, spec: EnvSpec, plan: RunPlan, state, loop_key) -> dict | None:
+    run = plan.run
+    if run.eval_groups == 0:
+        return None
+    results = trainer.evaluate(
+        state.params, jax.random.fold_in(loop_key, EVAL_KEY_INDEX), spec.test_params,
+        run.eval_groups * run.eval_episodes_per_group, run.eval_max_steps)
+    stats = group_statistics(results, run.eval_groups)
+    table = format_table(stats, run.eval_groups, run.eval_episodes_per_group,
+                         title=f"Evaluation of {plan.static.algo} on {spec.name} test params")
+    print(table)
+    (plan.out / "eval.txt").write_text(table + "\n")
+    per_episode = {name: [float(x) for x in getattr(results, name)]
+                   for name in ("reward", "cost", "length", "success")}
+    ckpt.atomic_write_bytes(plan.out / "eval.json", json.dumps(
+        {"groups": run.eval_groups, "episodes_per_group": run.eval_episodes_per_group,
+         "statistics": stats, "episodes": per_episode}, indent=2).encode())
+    return stats
+
+
+def execute(plan: RunPlan, progress: bool = True) -> RunResult:
+    """Train (or continue) the planned run, checkpointing and logging; then evaluate."""
+    from tqdm import tqdm
+
+    trainer, spec = get_trainer(plan.static, plan.run.env)
+    plan.out.mkdir(parents=True, exist_ok=True)
+    if not plan.resume:
+        write_config(plan.out, plan)
+    init_key, loop_key = run_keys(plan.run.seed)
+    state = trainer.init(init_key, plan.hparams)
+    if plan.static.uses_short_term and trainer.reports_feasibility is False:
+        print(f"warning: {spec.name} reports no 'feasibility' in its info: every window is "
+              "unlabelled and the validation net is never trained", file=sys.stderr)
+    if plan.resume:
+        state, _ = ckpt.load_checkpoint(plan.out, state)
+    start = int(state.iteration)
+    batch = plan.static.batch_size
+    num_iterations = max(math.ceil(plan.run.total_steps / batch), start)
+    log = MetricsLog(plan.out, keep_through_iteration=start if plan.resume else None)
+    bar = tqdm(total=num_iterations * batch, initial=start * batch, unit="step", unit_scale=True,
+               disable=not progress, dynamic_ncols=True)
+    started = time.perf_counter()
+    saved_iteration = start if plan.resume else -1
+    try:
+        for i in range(start, num_iterations):
+            tick = time.perf_counter()
+            new_state, metrics = trainer.iteration(state, iteration_key(loop_key, i))
+            metrics = {k: float(v) for k, v in jax.device_get(metrics).items()}
+            seconds = time.perf_counter() - tick
+            if not (metrics["params_finite"] and metrics["losses_finite"]):
+                bad = [k for k in LOSS_METRICS if not math.isfinite(metrics[k])]
+                if not metrics["params_finite"]:
+                    bad.append("network parameters")
+                if saved_iteration != i:
+                    ckpt.save_checkpoint(plan.out, state, _meta(plan, i))
+                raise NonFiniteError(
+                    f"stopping: non-finite {', '.join(bad)} in iteration {i + 1} (env steps "
+                    f"{i * batch}..{(i + 1) * batch}); the last good state (after iteration {i}) "
+                    f"is kept in {plan.out / ckpt.CHECKPOINT_NAME}")
+            state = new_state
+            row = {"iteration": i + 1, "env_steps": (i + 1) * batch, **metrics,
+                   "iteration_s": seconds, "steps_per_s": batch / seconds,
+                   "wall_s": time.perf_counter() - started}
+            log.write(row)
+            if i == start and progress:
+                bar.write(f"first iteration (compile included): {seconds:.1f} s")
+            bar.set_postfix(_postfix(metrics), refresh=False)
+            bar.update(batch)
+            if (i + 1) % plan.run.checkpoint_every == 0:
+                ckpt.save_checkpoint(plan.out, state, _meta(plan, i + 1))
+                saved_iteration = i + 1
+    except KeyboardInterrupt:
+        done = int(state.iteration)
+        ckpt.save_checkpoint(plan.out, state, _meta(plan, done))
+        bar.close()
+        log.close()
+        print(f"\ninterrupted after iteration {done}; checkpoint saved in {plan.out}; continue "
+              f"with: python -m lstc_jax.train --resume {plan.out}", file=sys.stderr)
+        return RunResult(130, state, None, plan.out)
+    except NonFiniteError as error:
+        bar.close()
+        log.close()
+        print(str(error), file=sys.stderr)
+        return RunResult(1, state, None, plan.out)
+    bar.close()
+    log.close()
+    if saved_iteration != int(state.iteration):
+        ckpt.save_checkpoint(plan.out, state, _meta(plan, int(state.iteration)))
+    stats = _evaluate(trainer, spec, plan, state, loop_key)
+    return RunResult(0, state, stats, plan.out)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    given = vars(build_parser().parse_args(argv))
+    progress = not given.pop("no_progress", False)
+    try:
+        plan = plan_from_args(given)
+        get_trainer(plan.static, plan.run.env)
+    except ValueError as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 2
+    print(f"training {plan.static.algo} on {plan.run.env}: {plan.static.num_envs} envs x "
+          f"{plan.static.rollout_length} steps per iteration, {plan.run.total_steps:g} steps; "
+          f"writing to {plan.out}", file=sys.stderr)
+    return execute(plan, progress=progress).status
+
+
+if __name__ == "__main__":
+    sys.exit(main())

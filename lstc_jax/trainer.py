@@ -1,0 +1,416 @@
+"""PPO-LSTC (paper Alg. 1) as one jitted training iteration; ppo, ppo_lag, lstc_short by config.
+
+``Trainer(config, env, env_params)`` builds, for one static config and one environment:
+
+* ``init(key, hparams) -> TrainState``: fresh networks, optimiser states, reset envs, multipliers.
+* ``iteration(train_state, key) -> (train_state, metrics)``: collect B*T env steps with
+  ``lax.scan``, compute GAE for reward and cost, cut the short-term windows, take both dual steps
+  (first, as Alg. 1 does), then ``num_epochs`` x ``num_minibatches`` updates of every active
+  network, all in one compiled function (compiled once: every leaf of the state keeps its
+  dtype and shape).
+* ``collect`` and ``update``: the two halves, jitted separately, for benchmarks.
+
+One code path serves all algorithms: ``ppo`` drops the cost value net, the validation net and both
+multipliers; ``ppo_lag`` keeps the long-term part; ``lstc_short`` keeps the short-term part;
+``lstc`` keeps both. Unused networks still have (untouched) parameters so every algorithm's
+state has the same layout.
+
+Each minibatch step updates every active network from the same minibatch with its own Adam and
+gradient clip: the policy on Eq. 16 (with B_phi of the validation net's current parameters, held
+constant), V and V^c on Eqs. 17-18, B_phi on Eq. 13. Alg. 1 lists these updates one after the
+other; they touch disjoint parameters, so doing them together differs only in that the policy
+sees B_phi from before, not after, that minibatch's validation step.
+"""
+from __future__ import annotations
+
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import optax
+from flax import struct
+
+from envs.core import Environment
+from envs.wrappers import AutoResetBatch
+from lstc_jax import dual, episodes, evaluation, losses, networks, rollout, windows
+from lstc_jax.config import Hyperparams, StaticConfig, hyperparams_as_float32, validate_static
+from lstc_jax.gae import generalized_advantages
+
+LOSS_METRICS = ("policy_loss", "value_loss", "cost_value_loss", "validation_loss")
+
+
+@struct.dataclass
+class OptimizerStates:
+    """optax states of the four networks' optimisers."""
+
+    policy: Any
+    value: Any
+    cost_value: Any
+    validation: Any
+
+
+@struct.dataclass
+class TrainState:
+    """Everything one training run carries between iterations (a pytree; checkpointed whole).
+
+    Attributes:
+      params: network parameters.
+      opt_states: optimiser states.
+      runner: the batched envs, their current observations and running episode sums.
+      episodes: the last K finished episodes (J_c and logged episode statistics).
+      lambda_l, lambda_s: () float32 multipliers (0 for the constraints an algorithm lacks).
+      hparams: the run's hyperparameters (float32 scalars; batched in a sweep).
+      cumulative_cost: () float32 cost paid over all training steps so far.
+      env_steps: () int32 training env steps so far.
+      iteration: () int32 completed iterations.
+    """
+
+    params: networks.NetworkParams
+    opt_states: OptimizerStates
+    runner: rollout.EnvRunner
+    episodes: episodes.EpisodeWindow
+    lambda_l: jax.Array
+    lambda_s: jax.Array
+    hparams: Hyperparams
+    cumulative_cost: jax.Array
+    env_steps: jax.Array
+    iteration: jax.Array
+
+
+@struct.dataclass
+class Batch:
+    """One iteration's training data, flat over the N = T*B steps.
+
+    Attributes:
+      obs: (N, D); raw_action: (N, A); old_log_prob: (N,).
+      advantage: (N,) standardised reward advantage; cost_advantage: (N,) centred cost advantage.
+      value_target, cost_value_target: (N,) TD(lambda_v) targets.
+      windows: (N, n+1, D) short-term windows, or None without the short-term constraint.
+      window_label: (N,) int32 in {-1, 0, +1}; window_in_range: (N,) bool.
+    """
+
+    obs: jax.Array
+    raw_action: jax.Array
+    old_log_prob: jax.Array
+    advantage: jax.Array
+    cost_advantage: jax.Array
+    value_target: jax.Array
+    cost_value_target: jax.Array
+    windows: Any
+    window_label: jax.Array
+    window_in_range: jax.Array
+
+
+def make_optimizer(learning_rate: jax.Array, max_grad_norm: jax.Array) -> optax.GradientTransformation:
+    """Global-norm clip then Adam (eps 1e-5, as CleanRL/PureJaxRL); both may be traced values."""
+    return optax.chain(optax.clip_by_global_norm(max_grad_norm), optax.adam(learning_rate, eps=1e-5))
+
+
+def _all_finite(tree: Any) -> jax.Array:
+    leaves = jax.tree_util.tree_leaves(tree)
+    return jnp.all(jnp.stack([jnp.all(jnp.isfinite(leaf)) for leaf in leaves]))
+
+
+def _flatten_steps(x: jax.Array) -> jax.Array:
+    """(T, B, ...) -> (T*B, ...), time-major (oldest step first)."""
+    return x.reshape((-1,) + x.shape[2:])
+
+
+class Trainer:
+    """The jitted training functions for one static config and one environment.
+
+    Args:
+      config: the static config (validated here, before anything compiles).
+      env: an ``envs.core.Environment`` whose state has a ``key`` field.
+      env_params: the env's params used for training (e.g. ``env.default_params``).
+    """
+
+    def __init__(self, config: StaticConfig, env: Environment, env_params: Any):
+        self.config = validate_static(config)
+        self.env = env
+        self.env_params = env_params
+        self.batched_env = AutoResetBatch(env, config.num_envs)
+        self.networks = networks.make_networks(config, env.action_size)
+        self._init_jit = jax.jit(self.init_impl)
+        self._iteration_jit = jax.jit(self.iteration_impl)
+        self._collect_jit = jax.jit(self.collect_impl)
+        self._update_jit = jax.jit(self.update_impl)
+        self._evaluators: dict[tuple[int, int], Any] = {}
+        self._reports_feasibility: bool | None = None
+
+    # ----------------------------------------------------------------------------- public API
+    def init(self, key: jax.Array, hparams: Hyperparams) -> TrainState:
+        """Fresh train state for PRNG ``key`` and ``hparams`` (validate them first)."""
+        return self._init_jit(key, hyperparams_as_float32(hparams), self.env_params)
+
+    def iteration(self, train_state: TrainState, key: jax.Array) -> tuple[TrainState, dict]:
+        """One training iteration; ``metrics`` is a dict of () arrays."""
+        return self._iteration_jit(train_state, key, self.env_params)
+
+    def collect(self, train_state: TrainState, key: jax.Array):
+        """The rollout half of an iteration: ``(runner, transitions)``."""
+        return self._collect_jit(train_state, key, self.env_params)
+
+    def update(self, train_state: TrainState, runner, transitions, key: jax.Array):
+        """The update half of an iteration (the key is the iteration's update key)."""
+        return self._update_jit(train_state, runner, transitions, key)
+
+    def evaluate(
+        self, params: networks.NetworkParams, key: jax.Array, env_params: Any, num_episodes: int,
+        max_steps: int,
+    ) -> evaluation.EpisodeResults:
+        """Deterministic evaluation of ``num_episodes`` episodes (numpy results, see
+        ``lstc_jax.evaluation``); compiled once per (num_episodes, max_steps)."""
+        size = (num_episodes, max_steps)
+        if size not in self._evaluators:
+            self._evaluators[size] = jax.jit(
+                evaluation.make_evaluator(self.networks, self.env, num_episodes, max_steps))
+        return jax.device_get(self._evaluators[size](params, key, env_params))
+
+    @property
+    def reports_feasibility(self) -> bool | None:
+        """Whether the env's info carries ``feasibility`` labels; known (a static, trace-time
+        fact) once ``init`` has been traced, ``None`` before."""
+        return self._reports_feasibility
+
+    # ------------------------------------------------------------------------ implementations
+    def init_impl(self, key: jax.Array, hparams: Hyperparams, env_params: Any) -> TrainState:
+        config = self.config
+        key_net, key_env = jax.random.split(key)
+        params = networks.init_network_params(
+            self.networks, key_net, self.env.observation_size, self.env.action_size,
+            hparams.init_log_std,
+        )
+        template = make_optimizer(1.0, 1.0)  # optax states do not depend on the step sizes
+        opt_states = OptimizerStates(
+            policy=template.init((params.policy_mean, params.policy_log_std)),
+            value=template.init(params.value),
+            cost_value=template.init(params.cost_value),
+            validation=template.init(params.validation),
+        )
+        env_state, timestep = self.batched_env.reset(key_env, env_params)
+        self._reports_feasibility = rollout.has_info_field(timestep.info, "feasibility")
+        zero = jnp.float32(0.0)
+        return TrainState(
+            params=params,
+            opt_states=opt_states,
+            runner=rollout.start_runner(env_state, timestep),
+            episodes=episodes.empty_window(config.cost_window_episodes),
+            lambda_l=hparams.lambda_l_init if config.uses_long_term else zero,
+            lambda_s=hparams.lambda_s_init if config.uses_short_term else zero,
+            hparams=hparams,
+            cumulative_cost=zero,
+            env_steps=jnp.int32(0),
+            iteration=jnp.int32(0),
+        )
+
+    def collect_impl(self, train_state: TrainState, key: jax.Array, env_params: Any):
+        def act(params, obs, step_key):
+            return networks.sample_action(self.networks, params, obs, step_key)
+
+        return rollout.collect_rollout(
+            self.batched_env, env_params, act, train_state.params, train_state.runner, key,
+            self.config.rollout_length,
+        )
+
+    def iteration_impl(self, train_state: TrainState, key: jax.Array, env_params: Any):
+        key_collect, key_update = jax.random.split(key)
+        runner, transitions = self.collect_impl(train_state, key_collect, env_params)
+        return self.update_impl(train_state, runner, transitions, key_update)
+
+    def update_impl(
+        self, train_state: TrainState, runner: rollout.EnvRunner, transitions: rollout.Transition,
+        key: jax.Array,
+    ) -> tuple[TrainState, dict]:
+        config, nets = self.config, self.networks
+        hp, params = train_state.hparams, train_state.params
+        done = transitions.done
+
+        # --- advantages and targets (rollout-time parameters) ---------------------------------
+        values = nets.state_value(params, transitions.obs)
+        next_values = nets.state_value(params, transitions.final_obs)
+        reward_gae = lambda lam: generalized_advantages(
+            transitions.reward, values, next_values, transitions.terminated, done, hp.gamma, lam)
+        advantage = reward_gae(hp.gae_lambda)
+        value_target = reward_gae(hp.value_target_lambda) + values
+        if config.uses_long_term:
+            cost_values = nets.state_cost_value(params, transitions.obs)
+            next_cost_values = nets.state_cost_value(params, transitions.final_obs)
+            cost_gae = lambda lam: generalized_advantages(
+                transitions.cost, cost_values, next_cost_values, transitions.terminated, done,
+                hp.gamma, lam)
+            cost_advantage = cost_gae(hp.gae_lambda)
+            cost_value_target = cost_gae(hp.value_target_lambda) + cost_values
+        else:
+            cost_advantage = jnp.zeros_like(advantage)
+            cost_value_target = jnp.zeros_like(advantage)
+
+        # --- short-term windows -----------------------------------------------------------------
+        n = config.window_length
+        in_range = windows.window_in_range(done, n)
+        label = windows.window_labels(transitions.obs_label, transitions.next_label, in_range, n)
+        if config.uses_short_term:
+            window_obs = windows.build_windows(transitions.obs, transitions.final_obs, n)
+            batch_validation = nets.window_validation(params, window_obs)
+            violation = losses.masked_mean(batch_validation, in_range)
+            batch_accuracy = losses.validation_accuracy(
+                batch_validation.reshape(-1), label.reshape(-1))
+            flat_windows = _flatten_steps(window_obs)
+        else:
+            violation = jnp.float32(0.0)
+            batch_accuracy = jnp.float32(0.0)
+            flat_windows = None
+
+        # --- episode statistics and dual steps (first, as in Alg. 1) -----------------------------
+        flat = _flatten_steps
+        episode_window = episodes.push_episodes(
+            train_state.episodes, flat(done), flat(transitions.episode_return),
+            flat(transitions.episode_cost), flat(transitions.episode_length),
+            flat(transitions.success),
+        )
+        sums = episodes.window_sums(episode_window)
+        episode_cost = dual.episode_cost_estimate(sums["cost"], episode_window.count, hp.cost_limit)
+        lambda_l = train_state.lambda_l
+        lambda_s = train_state.lambda_s
+        if config.uses_long_term:
+            lambda_l = dual.long_term_dual_step(lambda_l, episode_cost, hp.cost_limit, hp.alpha_l)
+        if config.uses_short_term:
+            lambda_s = dual.short_term_dual_step(lambda_s, violation, hp.alpha_s)
+
+        batch = Batch(
+            obs=flat(transitions.obs),
+            raw_action=flat(transitions.raw_action),
+            old_log_prob=flat(transitions.log_prob),
+            advantage=losses.standardize(flat(advantage)),
+            cost_advantage=flat(cost_advantage) - jnp.mean(cost_advantage),
+            value_target=flat(value_target),
+            cost_value_target=flat(cost_value_target),
+            windows=flat_windows,
+            window_label=flat(label),
+            window_in_range=flat(in_range),
+        )
+
+        # --- epochs x minibatches ---------------------------------------------------------------
+        def loss_fn(p: networks.NetworkParams, mb: Batch):
+            mean, log_std = nets.policy(p, mb.obs)
+            log_prob = networks.gaussian_log_prob(mean, log_std, mb.raw_action)
+            entropy = networks.gaussian_entropy(log_std)
+            if config.uses_short_term:
+                validation = nets.window_validation(p, mb.windows)
+                penalty = jnp.where(mb.window_in_range, jax.lax.stop_gradient(validation), 0.0)
+                validation_loss = losses.validation_loss(
+                    validation, mb.window_label, hp.validation_margin)
+            else:
+                penalty = jnp.zeros_like(log_prob)
+                validation_loss = jnp.float32(0.0)
+            adv = losses.penalized_advantage(
+                mb.advantage, mb.cost_advantage, penalty, lambda_l, lambda_s)
+            policy_loss, (approx_kl, clip_fraction) = losses.clipped_surrogate_loss(
+                log_prob, mb.old_log_prob, adv, hp.clip_epsilon)
+            value_loss = losses.value_loss(nets.state_value(p, mb.obs), mb.value_target)
+            if config.uses_long_term:
+                cost_value_loss = losses.value_loss(
+                    nets.state_cost_value(p, mb.obs), mb.cost_value_target)
+            else:
+                cost_value_loss = jnp.float32(0.0)
+            total = (policy_loss - hp.entropy_coef * entropy + value_loss + cost_value_loss
+                     + validation_loss)
+            stats = {
+                "policy_loss": policy_loss, "value_loss": value_loss,
+                "cost_value_loss": cost_value_loss, "validation_loss": validation_loss,
+                "entropy": entropy, "approx_kl": approx_kl, "clip_fraction": clip_fraction,
+            }
+            return total, stats
+
+        def apply(group_params, grads, opt_state, lr):
+            optimizer = make_optimizer(lr, hp.max_grad_norm)
+            updates, opt_state = optimizer.update(grads, opt_state, group_params)
+            return optax.apply_updates(group_params, updates), opt_state
+
+        def minibatch_step(carry, mb: Batch):
+            p, opt = carry
+            grads, stats = jax.grad(loss_fn, has_aux=True)(p, mb)
+            (mean_params, log_std), pi_state = apply(
+                (p.policy_mean, p.policy_log_std), (grads.policy_mean, grads.policy_log_std),
+                opt.policy, hp.learning_rate)
+            value_params, value_state = apply(p.value, grads.value, opt.value, hp.learning_rate)
+            p = p.replace(policy_mean=mean_params, policy_log_std=log_std, value=value_params)
+            opt = opt.replace(policy=pi_state, value=value_state)
+            if config.uses_long_term:
+                cost_params, cost_state = apply(
+                    p.cost_value, grads.cost_value, opt.cost_value, hp.learning_rate)
+                p = p.replace(cost_value=cost_params)
+                opt = opt.replace(cost_value=cost_state)
+            if config.uses_short_term:
+                val_params, val_state = apply(
+                    p.validation, grads.validation, opt.validation, hp.validation_learning_rate)
+                p = p.replace(validation=val_params)
+                opt = opt.replace(validation=val_state)
+            return (p, opt), stats
+
+        num_mb = config.num_minibatches
+
+        def epoch(carry, epoch_key):
+            order = jax.random.permutation(epoch_key, config.batch_size)
+            shuffled = jax.tree_util.tree_map(
+                lambda x: x[order].reshape((num_mb, -1) + x.shape[1:]), batch)
+            return jax.lax.scan(minibatch_step, carry, shuffled)
+
+        (new_params, new_opt), stats = jax.lax.scan(
+            epoch, (params, train_state.opt_states), jax.random.split(key, config.num_epochs))
+        stats = {name: jnp.mean(value) for name, value in stats.items()}
+
+        # --- bookkeeping ------------------------------------------------------------------------
+        step_cost = jnp.sum(transitions.cost)
+        env_steps = train_state.env_steps + config.batch_size
+        cumulative_cost = train_state.cumulative_cost + step_cost
+        means = episodes.window_means(episode_window)
+        reached = transitions.next_label
+        params_finite = _all_finite(new_params)
+        losses_finite = jnp.all(jnp.isfinite(jnp.stack([stats[k] for k in LOSS_METRICS])))
+        metrics = {
+            **stats,
+            "episode_return": means["return"],
+            "episode_cost": means["cost"],
+            "episode_length": means["length"],
+            "success_rate": means["success"],
+            "episodes_in_window": episode_window.count.astype(jnp.float32),
+            "episodes_finished": jnp.sum(done).astype(jnp.float32),
+            "feasible_state_rate": jnp.mean((reached == windows.FEASIBLE).astype(jnp.float32)),
+            "infeasible_state_rate": jnp.mean((reached == windows.INFEASIBLE).astype(jnp.float32)),
+            "labelled_window_fraction": jnp.mean((label != 0).astype(jnp.float32)),
+            "validation_accuracy": batch_accuracy,
+            "short_term_violation": violation,
+            "long_term_episode_cost": episode_cost,
+            "lambda_l": lambda_l,
+            "lambda_s": lambda_s,
+            "iteration_cost": step_cost,
+            "cumulative_cost": cumulative_cost,
+            "cost_rate": cumulative_cost / env_steps.astype(jnp.float32),
+            "params_finite": params_finite.astype(jnp.float32),
+            "losses_finite": losses_finite.astype(jnp.float32),
+        }
+        new_state = train_state.replace(
+            params=new_params,
+            opt_states=new_opt,
+            runner=runner,
+            episodes=episode_window,
+            lambda_l=lambda_l,
+            lambda_s=lambda_s,
+            cumulative_cost=cumulative_cost,
+            env_steps=env_steps,
+            iteration=train_state.iteration + 1,
+        )
+        return new_state, metrics
+
+
+def iteration_key(run_key: jax.Array, iteration: int | jax.Array) -> jax.Array:
+    """The PRNG key of iteration ``iteration`` of a run: a pure function of both, so a resumed
+    run draws exactly what the uninterrupted one would have."""
+    return jax.random.fold_in(run_key, iteration)
+
+
+def run_keys(seed: int) -> tuple[jax.Array, jax.Array]:
+    """``(init_key, run_key)`` of a run with integer ``seed``."""
+    init_key, loop_key = jax.random.split(jax.random.PRNGKey(seed))
+    return init_key, loop_key

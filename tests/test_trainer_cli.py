@@ -1,0 +1,189 @@
+"""``python -m lstc_jax.train`` end to end: files written, resume == uninterrupted, Ctrl-C, NaN.
+
+The probe env keeps these fast; the same run on SafeDrive-v0 is the slow test at the bottom (it
+skips until the simulator is importable).
+"""
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from lstc_jax import checkpoint as ckpt
+from lstc_jax.metrics_log import read_jsonl
+from lstc_jax.train import main
+
+REPO = Path(__file__).resolve().parents[1]
+SMALL = ["--env", "probe:costly-shortcut", "--algo", "lstc", "--num-envs", "16",
+         "--rollout-length", "16", "--num-epochs", "2", "--num-minibatches", "2",
+         "--eval-groups", "2", "--eval-episodes-per-group", "3", "--eval-max-steps", "60",
+         "--no-progress"]
+BATCH = 16 * 16
+TIMING = {"iteration_s", "steps_per_s", "wall_s"}
+
+
+def training_rows(directory):
+    return [{k: v for k, v in row.items() if k not in TIMING}
+            for row in read_jsonl(directory / "metrics.jsonl")]
+
+
+def same_rows(a, b):
+    assert len(a) == len(b)
+    for x, y in zip(a, b):
+        assert x.keys() == y.keys()
+        for key in x:
+            assert (x[key] == y[key]) or (np.isnan(x[key]) and np.isnan(y[key])), (x["iteration"], key)
+
+
+def checkpoint_arrays(directory):
+    from flax import serialization
+
+    payload = serialization.msgpack_restore((directory / ckpt.CHECKPOINT_NAME).read_bytes())
+    import jax
+
+    return jax.tree_util.tree_leaves(payload["state"]), payload["meta"]
+
+
+@pytest.fixture(scope="module")
+def uninterrupted(tmp_path_factory):
+    out = tmp_path_factory.mktemp("runs") / "full"
+    assert main(SMALL + ["--total-steps", str(12 * BATCH), "--out", str(out)]) == 0
+    return out
+
+
+def test_run_writes_metrics_checkpoint_and_evaluation(uninterrupted):
+    out = uninterrupted
+    rows = read_jsonl(out / "metrics.jsonl")
+    assert [r["iteration"] for r in rows] == list(range(1, 13))
+    header = (out / "metrics.csv").read_text().splitlines()[0].split(",")
+    for column in ("episode_return", "success_rate", "episode_cost", "feasible_state_rate",
+                   "cumulative_cost", "lambda_s", "lambda_l", "steps_per_s"):
+        assert column in header
+    assert len((out / "metrics.csv").read_text().splitlines()) == 13
+    _, meta = checkpoint_arrays(out)
+    assert meta["iteration"] == 12
+    stats = json.loads((out / "eval.json").read_text())["statistics"]
+    assert set(stats) >= {"success_rate", "episode_cost", "episode_reward"}
+    table = (out / "eval.txt").read_text()
+    assert "2 groups x 3 episodes" in table and "success rate" in table
+    config = json.loads((out / "config.json").read_text())
+    assert config["static"]["algo"] == "lstc" and config["run"]["total_steps"] == 12 * BATCH
+
+
+def test_resume_reproduces_the_uninterrupted_run(uninterrupted, tmp_path):
+    out = tmp_path / "resumed"
+    common = SMALL + ["--checkpoint-every", "3"]
+    assert main(common + ["--total-steps", str(5 * BATCH), "--out", str(out)]) == 0
+    # The run stopped at iteration 5 with its last checkpoint at 3: rows 4-5 must be dropped
+    # and recomputed on resume.
+    (out / ckpt.CHECKPOINT_NAME).unlink()
+    assert main(common + ["--total-steps", str(3 * BATCH), "--out", str(tmp_path / "scratch")]) == 0
+    (tmp_path / "scratch" / ckpt.CHECKPOINT_NAME).rename(out / ckpt.CHECKPOINT_NAME)
+    assert len(read_jsonl(out / "metrics.jsonl")) == 5
+    assert main(["--resume", str(out), "--total-steps", str(12 * BATCH), "--no-progress"]) == 0
+    same_rows(training_rows(out), training_rows(uninterrupted))
+    leaves_a, _ = checkpoint_arrays(out)
+    leaves_b, _ = checkpoint_arrays(uninterrupted)
+    for a, b in zip(leaves_a, leaves_b):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    assert (out / "eval.json").read_text() == (uninterrupted / "eval.json").read_text()
+
+
+def test_resume_refuses_another_configuration(uninterrupted, capsys):
+    assert main(["--resume", str(uninterrupted), "--learning-rate", "0.001", "--no-progress"]) == 2
+    assert "--learning-rate" in capsys.readouterr().err
+
+
+def test_bad_flags_stop_before_compiling(tmp_path, capsys):
+    cases = [
+        (["--learning-rate", "-1"], "learning_rate"),
+        (["--num-minibatches", "7"], "num_minibatches"),
+        (["--window-length", "0"], "window_length"),
+        (["--gamma", "1.5"], "gamma"),
+        (["--env", "probe:nope"], "probe"),
+    ]
+    for flags, name in cases:
+        args = SMALL + ["--total-steps", "256", "--out", str(tmp_path / "x")] + flags
+        assert main(args) == 2
+        assert name in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["--algo", "sac"])
+    assert not (tmp_path / "x").exists()
+
+
+def test_non_finite_loss_stops_and_keeps_the_last_good_checkpoint(tmp_path, capsys):
+    out = tmp_path / "nan"
+    # probe:nan-reward pays NaN from an episode's 20th step on: iteration 3 of 8-step rollouts.
+    args = ["--env", "probe:nan-reward", "--algo", "ppo", "--num-envs", "4", "--rollout-length",
+            "8", "--num-epochs", "1", "--num-minibatches", "1", "--total-steps", "400",
+            "--checkpoint-every", "1", "--eval-groups", "0", "--no-progress", "--out", str(out)]
+    assert main(args) == 1
+    err = capsys.readouterr().err
+    assert "non-finite" in err and "iteration 3" in err
+    _, meta = checkpoint_arrays(out)
+    assert meta["iteration"] == 2
+    leaves, _ = checkpoint_arrays(out)
+    assert all(np.all(np.isfinite(np.asarray(x))) for x in leaves if np.asarray(x).dtype.kind == "f")
+    assert [r["iteration"] for r in read_jsonl(out / "metrics.jsonl")] == [1, 2]
+
+
+def test_ctrl_c_saves_a_checkpoint_that_resumes_exactly(tmp_path):
+    out = tmp_path / "interrupted"
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
+    process = subprocess.Popen(
+        [sys.executable, "-m", "lstc_jax.train", *SMALL, "--total-steps", str(10**7),
+         "--checkpoint-every", "1000000", "--out", str(out)],
+        cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 240
+    while time.time() < deadline and process.poll() is None:
+        if len(read_jsonl(out / "metrics.jsonl")) >= 2:
+            break
+        time.sleep(0.1)
+    process.send_signal(signal.SIGINT)
+    _, err = process.communicate(timeout=120)
+    assert process.returncode == 130, err
+    assert "interrupted after iteration" in err
+    _, meta = checkpoint_arrays(out)
+    done = meta["iteration"]
+    assert done >= 2
+    # Continue two more iterations; compare with an uninterrupted run of the same length.
+    total = str((done + 2) * BATCH)
+    assert main(["--resume", str(out), "--total-steps", total, "--no-progress"]) == 0
+    reference = tmp_path / "reference"
+    assert main(SMALL + ["--total-steps", total, "--out", str(reference)]) == 0
+    same_rows(training_rows(out), training_rows(reference))
+    for a, b in zip(checkpoint_arrays(out)[0], checkpoint_arrays(reference)[0]):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
+def test_help_lists_every_flag():
+    result = subprocess.run([sys.executable, "-m", "lstc_jax.train", "--help"], cwd=REPO,
+                            env={**os.environ, "PYTHONPATH": str(REPO)}, capture_output=True,
+                            text=True, timeout=120)
+    assert result.returncode == 0
+    for flag in ("--algo", "--total-steps", "--num-envs", "--seed", "--cost-limit", "--out",
+                 "--resume", "--learning-rate", "--lambda-s-init", "--alpha-l", "--window-length"):
+        assert flag in result.stdout
+
+
+@pytest.mark.slow
+def test_safedrive_short_run_end_to_end(tmp_path):
+    from lstc_jax.env_factory import make_env
+
+    try:
+        make_env("SafeDrive-v0")
+    except Exception as error:  # the simulator is being written in parallel
+        pytest.skip(f"SafeDrive-v0 not available yet: {error}")
+    out = tmp_path / "safedrive"
+    args = ["--num-envs", "64", "--rollout-length", "20", "--num-minibatches", "4",
+            "--num-epochs", "2", "--total-steps", str(3 * 64 * 20), "--eval-groups", "2",
+            "--eval-episodes-per-group", "2", "--eval-max-steps", "50", "--no-progress",
+            "--out", str(out)]
+    assert main(args) == 0
+    assert len(read_jsonl(out / "metrics.jsonl")) == 3
+    assert (out / "eval.txt").is_file() and ckpt.has_checkpoint(out)

@@ -1,0 +1,63 @@
+"""Config validation names the field and the allowed range; checkpoints refuse other configs."""
+import jax
+import jax.numpy as jnp
+import pytest
+
+from lstc_jax import checkpoint as ckpt
+from lstc_jax.config import (Hyperparams, RunConfig, StaticConfig, hyperparams_as_float32,
+                             validate_hyperparams, validate_run, validate_static)
+
+
+@pytest.mark.parametrize("fields,name", [
+    ({"algo": "sac"}, "algo"),
+    ({"num_envs": 0}, "num_envs"),
+    ({"rollout_length": -3}, "rollout_length"),
+    ({"num_minibatches": 7}, "num_minibatches"),
+    ({"window_length": 0}, "window_length"),
+    ({"window_length": 41}, "window_length"),
+    ({"num_epochs": 1.5}, "num_epochs"),
+    ({"cost_window_episodes": 0}, "cost_window_episodes"),
+])
+def test_static_errors_name_the_field(fields, name):
+    with pytest.raises(ValueError, match=name):
+        validate_static(StaticConfig(**fields))
+
+
+@pytest.mark.parametrize("fields,name", [
+    ({"learning_rate": -1e-3}, "learning_rate"),
+    ({"learning_rate": float("nan")}, "learning_rate"),
+    ({"gamma": 1.01}, "gamma"),
+    ({"clip_epsilon": 0.0}, "clip_epsilon"),
+    ({"lambda_s_init": -0.5}, "lambda_s_init"),
+    ({"alpha_l": float("inf")}, "alpha_l"),
+    ({"cost_limit": -1.0}, "cost_limit"),
+    ({"validation_learning_rate": jnp.array([3e-4, 0.0])}, "validation_learning_rate"),
+])
+def test_hyperparameter_errors_name_the_field_and_range(fields, name):
+    with pytest.raises(ValueError, match=rf"{name} must be a finite number in [\[(]"):
+        validate_hyperparams(Hyperparams(**fields))
+
+
+def test_defaults_are_valid_and_the_papers():
+    static = validate_static(StaticConfig())
+    hparams = validate_hyperparams(Hyperparams())
+    validate_run(RunConfig(), static)
+    assert static.algo == "lstc" and static.batch_size == 20_000 and static.window_length == 5
+    assert (hparams.learning_rate, hparams.gamma, hparams.lambda_s_init, hparams.lambda_l_init,
+            hparams.alpha_s, hparams.alpha_l) == (3e-4, 0.99, 0.5, 0.1, 0.01, 0.025)
+    assert RunConfig().total_steps == 10_000_000
+
+
+def test_hyperparams_become_strong_float32():
+    leaves = jax.tree_util.tree_leaves(hyperparams_as_float32(Hyperparams()))
+    assert all(x.dtype == jnp.float32 and not x.weak_type for x in leaves)
+
+
+def test_checkpoint_of_another_shape_is_refused(tmp_path):
+    small = {"w": jnp.zeros((3,)), "key": jax.random.key(0)}
+    ckpt.save_checkpoint(tmp_path, small, {"iteration": 1})
+    restored, meta = ckpt.load_checkpoint(tmp_path, small)
+    assert meta["iteration"] == 1 and jnp.array_equal(
+        jax.random.key_data(restored["key"]), jax.random.key_data(small["key"]))
+    with pytest.raises(ValueError, match="does not match"):
+        ckpt.load_checkpoint(tmp_path, {"w": jnp.zeros((4,)), "key": jax.random.key(0)})

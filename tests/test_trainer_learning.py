@@ -1,0 +1,85 @@
+"""The training iteration compiles once, PPO solves a probe, constraints lower the cost, CartPole."""
+import chex
+import jax
+import numpy as np
+import pytest
+
+from lstc_jax.config import Hyperparams, StaticConfig
+from lstc_jax.testing.probe_envs import CostlyShortcutProbe, TargetProbe
+from lstc_jax.trainer import Trainer, iteration_key, run_keys
+
+
+def train(trainer, hparams, iterations, seed=0, max_traces=None):
+    """Run ``iterations`` iterations; optionally guard the jitted function's trace count."""
+    fn = trainer.iteration_impl
+    if max_traces is not None:
+        fn = chex.assert_max_traces(fn, n=max_traces)
+    step = jax.jit(fn)
+    init_key, loop_key = run_keys(seed)
+    state = trainer.init(init_key, hparams)
+    history = []
+    for i in range(iterations):
+        state, metrics = step(state, iteration_key(loop_key, i), trainer.env_params)
+        history.append(jax.device_get(metrics))
+    return state, history
+
+
+@pytest.fixture(scope="module")
+def ppo_on_target_probe():
+    env = TargetProbe()
+    config = StaticConfig(algo="ppo", num_envs=16, rollout_length=16, num_epochs=4,
+                          num_minibatches=2)
+    trainer = Trainer(config, env, env.default_params)
+    chex.clear_trace_counter()
+    state, history = train(trainer, Hyperparams(learning_rate=1e-3), 300, max_traces=1)
+    return trainer, state, history
+
+
+def test_training_iteration_is_traced_once(ppo_on_target_probe):
+    # The fixture ran 300 iterations under chex.assert_max_traces(n=1), which raises on a second
+    # trace; feeding the returned state back once more must still hit the compiled function.
+    trainer, state, history = ppo_on_target_probe
+    assert len(history) == 300
+    assert int(state.iteration) == 300
+    assert int(state.env_steps) == 300 * trainer.config.batch_size
+
+
+def test_ppo_solves_the_target_probe(ppo_on_target_probe):
+    trainer, state, history = ppo_on_target_probe
+    results = trainer.evaluate(state.params, jax.random.PRNGKey(123), trainer.env_params, 64, 8)
+    per_step = float(np.mean(results.reward)) / 8.0
+    assert per_step >= 0.95, per_step  # a random policy gets about 0.5
+    assert history[-1]["episode_return"] > history[0]["episode_return"] + 2.0
+
+
+@pytest.mark.slow
+def test_constraints_lower_the_cost_of_the_costly_shortcut():
+    env = CostlyShortcutProbe()
+    final = {}
+    for algo in ("ppo", "ppo_lag", "lstc"):
+        config = StaticConfig(algo=algo, num_envs=32, rollout_length=16, num_epochs=4,
+                              num_minibatches=4)
+        _, history = train(Trainer(config, env, env.default_params), Hyperparams(cost_limit=1.0), 150)
+        final[algo] = (history[-1]["episode_cost"], history[-1]["episode_return"])
+    ppo_cost = final["ppo"][0]
+    assert ppo_cost > 8.0, final  # the unconstrained optimum takes the fast, costly lane
+    assert final["ppo_lag"][0] < 0.5 * ppo_cost, final
+    assert final["lstc"][0] < 0.5 * ppo_cost, final
+    assert final["lstc"][1] > 6.0 and final["ppo_lag"][1] > 6.0, final  # and still arrive
+
+
+@pytest.mark.slow
+def test_ppo_solves_gymnax_cartpole_within_5e5_steps():
+    pytest.importorskip("gymnax")
+    from lstc_jax.gymnax_adapter import make_gymnax
+
+    env = make_gymnax("CartPole-v1")
+    config = StaticConfig(algo="ppo", num_envs=8, rollout_length=128, num_epochs=4,
+                          num_minibatches=4)
+    hparams = Hyperparams()  # the paper's defaults; only the batch layout is CartPole's
+    iterations = 500_000 // config.batch_size
+    trainer = Trainer(config, env, env.default_params)
+    state, history = train(trainer, hparams, iterations)
+    results = trainer.evaluate(state.params, jax.random.PRNGKey(7), env.default_params, 100, 500)
+    assert float(np.mean(results.reward)) >= 475.0, (np.mean(results.reward),
+                                                      history[-1]["episode_return"])

@@ -1,0 +1,60 @@
+"""``lstc_jax.sweep``: one jit(vmap) over seeds x values; a member equals the single run."""
+import csv
+
+import jax
+import numpy as np
+
+from lstc_jax.config import Hyperparams, RunConfig, StaticConfig
+from lstc_jax.metrics_log import read_jsonl
+from lstc_jax.sweep import main, run_sweep, sweep_members
+from lstc_jax.train import get_trainer
+from lstc_jax.trainer import iteration_key, run_keys
+
+STATIC = StaticConfig(algo="lstc", num_envs=16, rollout_length=16, num_epochs=2, num_minibatches=2)
+RUN = RunConfig(env="probe:costly-shortcut", total_steps=4 * 256, eval_groups=2,
+                eval_episodes_per_group=3, eval_max_steps=60)
+
+
+def test_members_are_the_product_of_seeds_and_values():
+    members = sweep_members([0, 1], {"cost_limit": [0.5, 1.0], "alpha_l": [0.01]})
+    assert members == [
+        {"seed": 0, "cost_limit": 0.5, "alpha_l": 0.01}, {"seed": 0, "cost_limit": 1.0, "alpha_l": 0.01},
+        {"seed": 1, "cost_limit": 0.5, "alpha_l": 0.01}, {"seed": 1, "cost_limit": 1.0, "alpha_l": 0.01},
+    ]
+
+
+def test_a_member_equals_the_single_run_with_its_seed_and_values(tmp_path):
+    members = sweep_members([3], {"cost_limit": [0.5, 2.0], "learning_rate": [1e-3]})
+    summary = run_sweep(STATIC, RUN, members, tmp_path, progress=False)
+    assert [row["member"] for row in summary] == [0, 1]
+    for name in ("member_000.csv", "member_001.jsonl", "summary.csv", "summary.txt", "sweep.json"):
+        assert (tmp_path / name).is_file()
+    with open(tmp_path / "summary.csv") as handle:
+        rows = list(csv.DictReader(handle))
+    assert {"eval_success_rate_mean", "eval_episode_cost_mean", "final_episode_cost"} <= set(rows[0])
+
+    trainer, _ = get_trainer(STATIC, RUN.env)
+    init_key, loop_key = run_keys(3)
+    state = trainer.init(init_key, Hyperparams(cost_limit=2.0, learning_rate=1e-3))
+    single = []
+    for i in range(4):
+        state, metrics = trainer.iteration(state, iteration_key(loop_key, i))
+        single.append(jax.device_get(metrics))
+    swept = read_jsonl(tmp_path / "member_001.jsonl")
+    other = read_jsonl(tmp_path / "member_000.jsonl")
+    assert len(swept) == 4
+    for key in ("policy_loss", "value_loss", "validation_loss", "lambda_l", "lambda_s",
+                "cumulative_cost", "feasible_state_rate"):
+        got = [row[key] for row in swept]
+        want = [float(m[key]) for m in single]
+        np.testing.assert_allclose(got, want, rtol=2e-4, atol=1e-6, err_msg=key)
+    # The other member really differs (its cost limit moves lambda_l differently).
+    assert other[-1]["lambda_l"] != swept[-1]["lambda_l"]
+
+
+def test_bad_sweep_values_are_refused_before_compiling(tmp_path, capsys):
+    args = ["--env", "probe:costly-shortcut", "--seeds", "0", "--learning-rate", "3e-4", "-1",
+            "--out", str(tmp_path / "s"), "--no-progress"]
+    assert main(args) == 2
+    assert "learning_rate" in capsys.readouterr().err
+    assert not (tmp_path / "s").exists()
