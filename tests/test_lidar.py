@@ -158,7 +158,14 @@ def test_readings_lie_in_unit_interval_and_misses_read_exactly_one(scene):
 @given(scenes())
 def test_jitted_equals_eager(scene):
     eager = np.asarray(lidar_scan(*scene, num_rays=NUM_RAYS, max_range=MAX_RANGE))
-    np.testing.assert_allclose(np.asarray(scan_jit(*scene)), eager, atol=1e-6)
+    jitted = np.asarray(scan_jit(*scene))
+    # Compiled and eager code may round differently (fused multiply-adds), which can flip a ray
+    # that grazes an object between hit and miss. Only such rays may differ: ones whose reading
+    # changes when every object grows or shrinks by MARGIN.
+    differs = np.abs(jitted - eager) > 1e-6
+    grazing = np.abs(reference_for(scene, grow=MARGIN) - reference_for(scene, grow=-MARGIN)) > 1e-6
+    assert not np.any(differs & ~grazing), np.flatnonzero(differs & ~grazing)
+    assert differs.sum() <= 1
 
 
 @settings(max_examples=10, deadline=None)

@@ -1,0 +1,50 @@
+"""``python -m lstc_jax.evaluate``: tables from a checkpoint, the portable export, bad input."""
+import json
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from lstc_jax import evaluate
+from lstc_jax.networks import deterministic_action
+from lstc_jax.portable_policy import NumpyPolicy
+from lstc_jax.train import main as train_main
+
+SMALL = ["--env", "probe:costly-shortcut", "--algo", "lstc", "--num-envs", "16",
+         "--rollout-length", "16", "--num-epochs", "2", "--num-minibatches", "2",
+         "--eval-groups", "0", "--no-progress", "--total-steps", str(4 * 16 * 16)]
+
+
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory):
+    out = tmp_path_factory.mktemp("evalrun") / "run"
+    assert train_main(SMALL + ["--out", str(out)]) == 0
+    return out
+
+
+def test_evaluate_writes_markdown_and_exports_the_policy(run_dir, tmp_path):
+    policy_path = tmp_path / "policy.npz"
+    code = evaluate.main(["--checkpoint", str(run_dir), "--groups", "3", "--episodes", "4",
+                          "--max-steps", "50", "--out", str(tmp_path),
+                          "--export-policy", str(policy_path)])
+    assert code == 0
+    table = (tmp_path / "eval-test-maps.md").read_text()
+    assert "| success rate |" in table and "3 groups x 4 episodes" in table
+    stats = json.loads((tmp_path / "eval-test-maps.json").read_text())["statistics"]
+    assert 0.0 <= stats["success_rate"]["mean"] <= 1.0 and stats["episode_cost"]["mean"] >= 0.0
+    # The exported numpy policy acts like the checkpoint's JAX policy.
+    _, _, trainer, spec, state = evaluate.load_run(run_dir)
+    obs = np.random.default_rng(1).uniform(-1, 1, (32, spec.env.observation_size)).astype(np.float32)
+    expected = np.asarray(deterministic_action(trainer.networks, state.params, jnp.asarray(obs)))
+    np.testing.assert_allclose(NumpyPolicy.load(policy_path).act(obs), expected, atol=2e-5)
+
+
+def test_evaluate_refuses_bad_input(run_dir, tmp_path, capsys):
+    assert evaluate.main(["--checkpoint", str(tmp_path)]) == 2
+    assert "no checkpoint.msgpack" in capsys.readouterr().err
+    assert evaluate.main(["--checkpoint", str(run_dir), "--seeds", "0:5"]) == 2  # probe env
+    assert "--seeds needs a SafeDrive env" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        evaluate.main(["--checkpoint", str(run_dir), "--groups", "0"])
+    with pytest.raises(SystemExit):
+        evaluate.main(["--checkpoint", str(run_dir), "--seeds", "9:3"])
