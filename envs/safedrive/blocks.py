@@ -64,7 +64,8 @@ from envs.safedrive.road import LINE_BROKEN, LINE_CONTINUOUS, LINE_NONE
 
 # Block kinds (RoadMap.block_kind). The first three are the original generator's codes.
 BLOCK_FIRST, BLOCK_STRAIGHT, BLOCK_CURVE = 0, 1, 2
-BLOCK_IN_RAMP, BLOCK_OUT_RAMP, BLOCK_ROUNDABOUT, BLOCK_INTERSECTION, BLOCK_T_INTERSECTION = 3, 4, 5, 6, 7
+BLOCK_IN_RAMP, BLOCK_OUT_RAMP, BLOCK_ROUNDABOUT = 3, 4, 5
+BLOCK_INTERSECTION, BLOCK_T_INTERSECTION = 6, 7
 #: MetaDrive block IDs (``PGBlock.ID``) of each kind, for block sequences such as ``"SrS"``.
 BLOCK_IDS = {BLOCK_FIRST: "I", BLOCK_STRAIGHT: "S", BLOCK_CURVE: "C", BLOCK_IN_RAMP: "r",
              BLOCK_OUT_RAMP: "R", BLOCK_ROUNDABOUT: "O", BLOCK_INTERSECTION: "X",
@@ -459,28 +460,123 @@ def build_block(kind: int, rng, pose, lanes: int, width: float, **params) -> Blo
 
 
 # ------------------------------------------------------------------------------ footprints
-def segment_outline(seg: Segment, d0: float, d1: float, step: float = 1.0) -> np.ndarray:
-    """Closed outline (N, 2) of the band ``d0 <= d <= d1`` of a segment, sampled every ``step``
-    metres of reference line (arcs: at least every 5 degrees)."""
+# Overlap geometry for the generator, numpy only: a segment's surface is the band
+# ``d0 <= d <= d1`` of its reference line over ``0 <= s <= length``; the distance from a point to
+# a band and how deep a point lies inside one are closed forms of the point's Frenet coordinates.
+OUTLINE_STEP = 0.5  # metres between outline samples
+
+
+class Footprint:
+    """The bands of a block's segments (with or without the reserved opposite carriageways) and
+    sample points along their outlines."""
+
+    def __init__(self, segments, reserve: bool = True, step: float = OUTLINE_STEP):
+        xy = np.array([seg.xy for seg in segments], np.float64).reshape(-1, 2)
+        self.xy = xy
+        self.heading = np.array([seg.heading for seg in segments], np.float64)
+        self.length = np.array([seg.length for seg in segments], np.float64)
+        self.curvature = np.array([seg.curvature for seg in segments], np.float64)
+        bands = [segment_band(seg, reserve) for seg in segments]
+        self.d0 = np.array([b[0] for b in bands], np.float64)
+        self.d1 = np.array([b[1] for b in bands], np.float64)
+        # End caps: (S, 2 ends, 2 corners, 2) world points.
+        self.caps = np.array([[[seg.pose(s_end, d)[0] for d in band] for s_end in (0.0, seg.length)]
+                              for seg, band in zip(segments, bands)]).reshape(-1, 2, 2, 2)
+        outlines = [segment_outline(seg, *band, step) for seg, band in zip(segments, bands)]
+        self.outline = np.concatenate(outlines)
+        # Bounding boxes of each band (padded for the arcs' bulge between samples), to skip far
+        # (point, band) pairs.
+        self.lo = np.array([o.min(0) for o in outlines]).reshape(-1, 2) - 0.1
+        self.hi = np.array([o.max(0) for o in outlines]).reshape(-1, 2) + 0.1
+
+    def _pairs(self, points, cutoff):
+        """Indices (point, band) of the pairs whose bounding-box distance is below ``cutoff``."""
+        if len(self.lo) == 0:
+            return np.zeros(0, int), np.zeros(0, int)
+        reach = min(cutoff, 1e9)
+        near = np.flatnonzero(np.all((points >= self.lo.min(0) - reach)
+                                     & (points <= self.hi.max(0) + reach), axis=1))
+        pts = points[near]
+        gap = np.maximum(np.maximum(self.lo[None] - pts[:, None], pts[:, None] - self.hi[None]), 0.0)
+        p_idx, seg = np.nonzero(np.hypot(gap[..., 0], gap[..., 1]) < cutoff)
+        return near[p_idx], seg
+
+    def _frenet(self, points, seg):
+        """Frenet ``s``, ``d`` of points (N, 2) against the reference lines of bands ``seg`` (N,)."""
+        rel = points - self.xy[seg]
+        c, sn = np.cos(self.heading[seg]), np.sin(self.heading[seg])
+        along = rel[:, 0] * c + rel[:, 1] * sn
+        left = -rel[:, 0] * sn + rel[:, 1] * c
+        kappa = self.curvature[seg]
+        is_arc = np.abs(kappa) > 1e-12
+        rho = 1.0 / np.where(is_arc, kappa, 1.0)
+        cy = left - rho
+        sign = np.sign(rho)
+        s_arc = np.arctan2(along, -sign * cy) * np.abs(rho)
+        d_arc = sign * (np.hypot(along, cy) - np.abs(rho))
+        return np.where(is_arc, s_arc, along), np.where(is_arc, d_arc, -left)
+
+    def distance(self, points, cutoff: float = np.inf):
+        """(P,) distance from each point to the nearest band (0 inside one); points farther than
+        ``cutoff`` from every band may get ``inf``."""
+        out = np.full(len(points), np.inf)
+        p_idx, seg = self._pairs(points, cutoff)
+        if len(p_idx) == 0:
+            return out
+        pts = points[p_idx]
+        s, d = self._frenet(pts, seg)
+        beside = (s >= 0.0) & (s <= self.length[seg])
+        radial = np.maximum(np.maximum(self.d0[seg] - d, d - self.d1[seg]), 0.0)
+        caps = np.minimum(_point_segment_distance(pts, self.caps[seg, 0, 0], self.caps[seg, 0, 1]),
+                          _point_segment_distance(pts, self.caps[seg, 1, 0], self.caps[seg, 1, 1]))
+        np.minimum.at(out, p_idx, np.where(beside, radial, caps))
+        return out
+
+    def depth(self, points):
+        """(P,) how deep each point lies inside the bands (0 outside all)."""
+        out = np.zeros(len(points))
+        p_idx, seg = self._pairs(points, 1e-9)
+        if len(p_idx) == 0:
+            return out
+        s, d = self._frenet(points[p_idx], seg)
+        stretch = 1.0 + self.curvature[seg] * d  # arc length per reference-line metre at d
+        depth = np.min([d - self.d0[seg], self.d1[seg] - d, s * stretch,
+                        (self.length[seg] - s) * stretch], axis=0)
+        np.maximum.at(out, p_idx, np.maximum(depth, 0.0))
+        return out
+
+
+def _point_segment_distance(points, a, b):
+    """(N,) distance from points (N, 2) to the line segments a-b (N, 2)."""
+    ab = b - a
+    t = np.sum((points - a) * ab, -1) / np.maximum(np.sum(ab * ab, -1), 1e-12)
+    closest = a + np.clip(t, 0.0, 1.0)[:, None] * ab
+    return np.linalg.norm(points - closest, axis=-1)
+
+
+def segment_band(seg: Segment, reserve: bool = True) -> tuple[float, float]:
+    """The lateral extent ``(d0, d1)`` of a segment's surface (plus its reserve)."""
+    d0 = -seg.reserve_left if reserve else 0.0
+    if seg.curvature > 0:  # a left arc: the reserve cannot reach past the centre of curvature
+        d0 = max(d0, -0.95 / seg.curvature)
+    return d0, seg.lanes * seg.width
+
+
+def segment_outline(seg: Segment, d0: float, d1: float, step: float = OUTLINE_STEP) -> np.ndarray:
+    """Points (N, 2) along the outline of the band ``d0 <= d <= d1`` of a segment: both edges
+    every ``step`` metres of reference line (arcs: at least every 2 degrees) and both ends."""
     n = max(2, int(math.ceil(seg.length / step)) + 1)
     if abs(seg.curvature) > 1e-12:
-        n = max(n, int(math.ceil(abs(seg.curvature) * seg.length / math.radians(5.0))) + 1)
+        n = max(n, int(math.ceil(abs(seg.curvature) * seg.length / math.radians(2.0))) + 1)
     s = np.linspace(0.0, seg.length, n)
-    pts = np.array([seg.pose(si)[0] for si in s])
     psi = seg.heading + seg.curvature * s
+    if abs(seg.curvature) < 1e-12:
+        pts = seg.xy[None] + s[:, None] * np.array([math.cos(seg.heading), math.sin(seg.heading)])
+    else:
+        rho = 1.0 / seg.curvature
+        centre = seg.xy + rho * np.array([-math.sin(seg.heading), math.cos(seg.heading)])
+        pts = centre[None] + rho * np.stack([np.sin(psi), -np.cos(psi)], -1)
     rn = np.stack([np.sin(psi), -np.cos(psi)], -1)
-    return np.concatenate([pts + d0 * rn, (pts + d1 * rn)[::-1]])
-
-
-def segment_polygon(seg: Segment, reserve: bool = True):
-    """Shapely polygon of the road surface (plus the reserved opposite carriageway)."""
-    from shapely.geometry import Polygon
-
-    d0 = -seg.reserve_left if reserve else 0.0
-    return Polygon(segment_outline(seg, d0, seg.lanes * seg.width))
-
-
-def block_footprint(block: Block, reserve: bool = True):
-    from shapely.ops import unary_union
-
-    return unary_union([segment_polygon(s, reserve) for s in block.segments])
+    across = np.linspace(d0, d1, max(2, int(math.ceil((d1 - d0) / step)) + 1))
+    ends = [pts[k][None] + across[:, None] * rn[k][None] for k in (0, -1)]
+    return np.concatenate([pts + d0 * rn, pts + d1 * rn, *ends])

@@ -22,7 +22,9 @@ previous block; stepping back to the first block restarts the map (MetaDrive rai
 ego's route runs from the first block through every block to a random exit of the last one.
 Overlap: each road's unrepresented opposite carriageway counts as road surface; blocks other than
 the parent must stay ``CLEARANCE`` (MetaDrive's sidewalk, 2 + 0.6 m) apart; a block and its parent
-may only share their seam (and keep the clearance away from it).
+may overlap only where they connect (``seam_zone``: within one road width of the middle of the
+socket's end) and keep the clearance away from it. The checks are numpy closed forms (distance of
+outline points to the bands ``0 <= d <= width`` of the segments).
 
 ``block_sequence`` fixes the blocks by MetaDrive IDs (``"SrS"``: Straight, InRamp, Straight), and
 ``scenario`` names the paper's scenario families (``SCENARIOS``): ``in_ramp``, ``sharp_left``,
@@ -78,7 +80,7 @@ SCENARIO_BLOCK = {"in_ramp": BLOCK_IN_RAMP, "sharp_left": BLOCK_CURVE,
 
 # BIG (full vocabulary).
 CLEARANCE = 2.6  # MetaDrive's SIDEWALK_WIDTH + SIDEWALK_LINE_DIST, metres
-SEAM_AREA_TOLERANCE = 0.05  # m^2 a block may share with its parent (polygon sampling at the seam)
+SEAM_DEPTH_TOLERANCE = 0.01  # metres a block may reach into its parent outside their seam zone
 MAX_TRIAL = 2  # BIG.MAX_TRIAL: parameter samples of a block before stepping back
 MAX_RESTARTS = 500
 
@@ -170,7 +172,8 @@ class MapSpec:
     @property
     def is_original(self) -> bool:
         """True when maps come from the original Straight/Curve generator."""
-        return self.block_sequence is None and self.block_vocabulary == "straight_curve"
+        return (self.block_sequence is None and self.block_vocabulary == "straight_curve"
+                and not self.block_params)
 
     @property
     def worst_case_segments(self) -> int:
@@ -362,30 +365,60 @@ def sample_block_kind(rng, vocabulary: str = "full") -> int:
 class _Placed:
     """A block of the map under construction (BIG's stack entry)."""
 
-    def __init__(self, kind, socket, block=None, footprint=None):
+    def __init__(self, kind, socket, block=None, footprint=None, surface=None):
         self.kind = kind
         self.socket = socket  # index of the parent's socket it attaches to
         self.trials = 0
         self.block = block
-        self.footprint = footprint
+        self.footprint = footprint  # road surface with the reserved opposite carriageways
+        self.surface = surface  # road surface of the represented lanes only
 
 
-def _fits(block: blk.Block, footprint, placed: list, socket: int, spec: MapSpec) -> bool:
-    """BIG's construction check: the segment budget and no overlap with the map."""
-    if sum(len(p.block.segments) for p in placed) + len(block.segments) > spec.max_segments:
+def _gap(a: blk.Footprint, b: blk.Footprint, cutoff: float) -> float:
+    """Distance between two footprints (0 if they overlap), to within the outline sampling;
+    ``inf`` or at least ``cutoff`` when they are farther apart than ``cutoff``."""
+    return float(min(np.min(b.distance(a.outline, cutoff)), np.min(a.distance(b.outline, cutoff))))
+
+
+def seam_zone(socket: blk.Segment) -> tuple[np.ndarray, float]:
+    """Where a block connects to the socket road ``socket``: the disc (centre, radius) of one road
+    width about the middle of the socket's end."""
+    width = socket.lanes * socket.width
+    mid, _ = socket.pose(socket.length, 0.5 * width)
+    return mid, width
+
+
+def _fits(footprint: blk.Footprint, surface: blk.Footprint, n_segments: int, placed: list,
+          socket: int, spec: MapSpec) -> bool:
+    """BIG's construction check: the segment budget and no overlap with the map.
+
+    Blocks other than the parent: ``CLEARANCE`` apart, opposite carriageways included. The
+    parent: their lanes may overlap only where they connect, in ``seam_zone`` (a roundabout's
+    ring passes over the corner of its entry road; a junction's ways back beside its entry run
+    where the parent's opposite carriageway would continue; MetaDrive checks neither), and away
+    from the seam the clearance holds.
+    """
+    if sum(len(p.block.segments) for p in placed) + n_segments > spec.max_segments:
         return False
-    from shapely.geometry import Point
-
     parent = placed[-1]
     for other in placed[:-1]:
-        if footprint.distance(other.footprint) < CLEARANCE:
+        if _gap(footprint, other.footprint, CLEARANCE) < CLEARANCE:
             return False
-    if footprint.intersection(parent.footprint).area > SEAM_AREA_TOLERANCE:
+    seam = parent.block.segments[parent.block.sockets[socket]]
+    centre, radius = seam_zone(seam)
+    for a, b in ((surface, parent.surface), (parent.surface, surface)):
+        pts = a.outline[np.linalg.norm(a.outline - centre, axis=1) > radius]
+        if len(pts) and np.max(b.depth(pts)) > SEAM_DEPTH_TOLERANCE:
+            return False
+    seam_xy, _ = seam.end()
+    far = 2.0 * spec.num_lanes * spec.lane_width + CLEARANCE + 1.0
+    pts = parent.footprint.outline
+    pts = pts[np.linalg.norm(pts - seam_xy, axis=1) > far]
+    if len(pts) and np.min(footprint.distance(pts, CLEARANCE)) < CLEARANCE:
         return False
-    seam_xy, _ = parent.block.segments[parent.block.sockets[socket]].end()
-    seam_radius = 2.0 * spec.num_lanes * spec.lane_width + CLEARANCE + 1.0
-    far = parent.footprint.difference(Point(*seam_xy).buffer(seam_radius))
-    return far.is_empty or footprint.distance(far) >= CLEARANCE
+    pts = footprint.outline
+    pts = pts[np.linalg.norm(pts - seam_xy, axis=1) > far + CLEARANCE]
+    return not len(pts) or np.min(parent.footprint.distance(pts, CLEARANCE)) >= CLEARANCE
 
 
 def _construct(entry: _Placed, placed: list, position: int, rng, spec: MapSpec) -> bool:
@@ -394,10 +427,11 @@ def _construct(entry: _Placed, placed: list, position: int, rng, spec: MapSpec) 
     pose = parent.block.segments[parent.block.sockets[entry.socket]].end()
     params = spec.block_params.get(position, {})
     block = blk.build_block(entry.kind, rng, pose, spec.num_lanes, spec.lane_width, **params)
-    footprint = blk.block_footprint(block)
-    if not _fits(block, footprint, placed, entry.socket, spec):
+    footprint = blk.Footprint(block.segments)
+    surface = blk.Footprint(block.segments, reserve=False)
+    if not _fits(footprint, surface, len(block.segments), placed, entry.socket, spec):
         return False
-    entry.block, entry.footprint = block, footprint
+    entry.block, entry.footprint, entry.surface = block, footprint, surface
     return True
 
 
@@ -410,9 +444,10 @@ def generate_blocks(seed: int, spec: MapSpec):
     rng = np.random.default_rng(seed)
     n, w, nb = spec.num_lanes, spec.lane_width, spec.num_blocks
     first = blk.build_first(n, w)
-    first_fp = blk.block_footprint(first)
+    first_fp = blk.Footprint(first.segments)
+    first_surface = blk.Footprint(first.segments, reserve=False)
     for _restart in range(MAX_RESTARTS):
-        stack = [_Placed(BLOCK_FIRST, None, first, first_fp)]
+        stack = [_Placed(BLOCK_FIRST, None, first, first_fp, first_surface)]
         step = "forward"
         while True:
             if step == "forward":
@@ -434,7 +469,7 @@ def generate_blocks(seed: int, spec: MapSpec):
                 stack.pop()
                 if len(stack) == 1:
                     break
-                stack[-1].block = stack[-1].footprint = None
+                stack[-1].block = stack[-1].footprint = stack[-1].surface = None
                 step = "construct" if stack[-1].trials < MAX_TRIAL else "back"
         if len(stack) == nb + 1:
             blocks = [p.block for p in stack]
