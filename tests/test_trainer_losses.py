@@ -14,7 +14,10 @@ N = 6  # fixed shape: one compile for every example
 
 @settings(max_examples=300, deadline=None)
 @given(
-    b=st.lists(st.floats(-5.0, 5.0, width=32), min_size=N, max_size=N),
+    # No magnitudes near float32's subnormal range: XLA flushes subnormal results to zero, so a
+    # hinge of 1e-38 averaged over two windows would read as an exact 0.
+    b=st.lists(st.floats(-5.0, 5.0, width=32).filter(lambda x: x == 0.0 or abs(x) > 1e-30),
+               min_size=N, max_size=N),
     labels=st.lists(st.sampled_from([-1, 0, 1]), min_size=N, max_size=N),
     margin=st.sampled_from([0.0, 0.25, 1.0]),
 )
