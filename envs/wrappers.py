@@ -40,7 +40,9 @@ class AutoResetBatch:
       env: an ``Environment`` whose state has a ``key`` field (the env's own PRNG key).
       num_envs: batch size B (static).
       reset_slots: how many envs may be reset per step on the cheap path; defaults to
-        ``ceil(B / 16)``. More ends than that in one step take the full-batch path.
+        ``ceil(B / 128)`` (32 at 4096 envs: episodes last tens to hundreds of steps, so a step
+        ends far fewer envs, and every slot costs a reset whenever any env ends). More ends than
+        that in one step take the full-batch path.
 
     ``reset(key, params)`` returns batched states and timesteps (leading axis B);
     ``step(states, actions (B, action_size), params)`` returns the same. In the returned timestep,
@@ -53,7 +55,7 @@ class AutoResetBatch:
         if not isinstance(num_envs, int) or num_envs < 1:
             raise ValueError(f"num_envs must be an integer >= 1, got {num_envs!r}")
         if reset_slots is None:
-            reset_slots = max(1, math.ceil(num_envs / 16))
+            reset_slots = max(1, math.ceil(num_envs / 128))
         if not isinstance(reset_slots, int) or not 1 <= reset_slots <= num_envs:
             raise ValueError(
                 f"reset_slots must be an integer in [1, num_envs={num_envs}], got {reset_slots!r}"

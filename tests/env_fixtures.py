@@ -14,6 +14,8 @@ import functools
 
 import jax
 import jax.numpy as jnp
+import math
+
 import numpy as np
 from shapely import affinity
 from shapely.geometry import Point, Polygon, box
@@ -185,3 +187,19 @@ def segment_polygon(m, seg, step: float = 0.5, d0: float = 0.0, d1: float | None
     left = np.stack([px + d0 * rx, py + d0 * ry], -1)
     right = np.stack([px + d1 * rx, py + d1 * ry], -1)
     return Polygon(np.concatenate([left, right[::-1]]))
+
+
+def closed_form_point(m, seg, s, d):
+    """Float64 world point and heading at Frenet (s, d) of segment ``seg``: the arc through its
+    centre (d to the right of the reference line)."""
+    x0, y0 = (float(v) for v in m["start_xy"][seg])
+    psi0 = float(m["start_heading"][seg])
+    kappa = float(m["curvature"][seg])
+    psi = psi0 + kappa * s
+    if abs(kappa) < 1e-12:
+        px, py = x0 + s * math.cos(psi0), y0 + s * math.sin(psi0)
+    else:
+        rho = 1.0 / kappa
+        cx, cy = x0 - rho * math.sin(psi0), y0 + rho * math.cos(psi0)
+        px, py = cx + rho * math.sin(psi), cy - rho * math.cos(psi)
+    return np.array([px + d * math.sin(psi), py - d * math.cos(psi)]), psi

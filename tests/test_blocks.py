@@ -20,6 +20,8 @@ from hypothesis import strategies as st
 from shapely.geometry import Point, Polygon
 from shapely.ops import unary_union
 
+from env_fixtures import closed_form_point
+
 from envs.safedrive import blocks, generator, road
 from envs.safedrive.road import LINE_BROKEN, LINE_CONTINUOUS, LINE_NONE, RoadMap
 
@@ -65,21 +67,6 @@ def wrap(a):
     return (a + math.pi) % (2 * math.pi) - math.pi
 
 
-def lane_pose(m, seg, s, d):
-    """Float64 point and heading at Frenet (s, d) of ``seg``: the arc through its centre."""
-    x0, y0 = (float(v) for v in m["start_xy"][seg])
-    psi0 = float(m["start_heading"][seg])
-    kappa = float(m["curvature"][seg])
-    psi = psi0 + kappa * s
-    if abs(kappa) < 1e-12:
-        px, py = x0 + s * math.cos(psi0), y0 + s * math.sin(psi0)
-    else:
-        rho = 1.0 / kappa
-        cx, cy = x0 - rho * math.sin(psi0), y0 + rho * math.cos(psi0)
-        px, py = cx + rho * math.sin(psi), cy - rho * math.cos(psi)
-    return np.array([px + d * math.sin(psi), py - d * math.cos(psi)]), psi
-
-
 def surface(m, seg, step=0.5, two_way=False):
     """Shapely polygon of the one-way road surface of ``seg`` (float64 from the arrays); with
     ``two_way``, an ordinary road's opposite carriageway (MetaDrive's two-way roads, not a row
@@ -94,8 +81,8 @@ def surface(m, seg, step=0.5, two_way=False):
         d0 = -N * float(m["lane_width"][seg])
         if m["curvature"][seg] > 0:  # no further than (almost) the centre of a left bend
             d0 = max(d0, -0.95 / float(m["curvature"][seg]))
-    left = [lane_pose(m, seg, si, d0)[0] for si in s]
-    right = [lane_pose(m, seg, si, width)[0] for si in s]
+    left = [closed_form_point(m, seg, si, d0)[0] for si in s]
+    right = [closed_form_point(m, seg, si, width)[0] for si in s]
     return Polygon(np.concatenate([left, right[::-1]]))
 
 
@@ -272,8 +259,8 @@ def test_every_connected_lane_starts_where_its_predecessor_ends(name, m):
         assert lanes, (name, a, b, off)  # no edge without a connected lane
         w = float(m["lane_width"][a])
         for j in lanes:
-            end_xy, end_h = lane_pose(m, a, float(m["length"][a]), (j + 0.5) * w)
-            start_xy, start_h = lane_pose(m, b, 0.0, (j + off + 0.5) * w)
+            end_xy, end_h = closed_form_point(m, a, float(m["length"][a]), (j + 0.5) * w)
+            start_xy, start_h = closed_form_point(m, b, 0.0, (j + off + 0.5) * w)
             assert np.linalg.norm(end_xy - start_xy) < 0.01, (name, a, b, j, end_xy, start_xy)
             assert abs(wrap(end_h - start_h)) < 1e-3, (name, a, b, j)
     # Predecessors are the successor table read backwards, the route predecessor first.
@@ -366,11 +353,11 @@ def test_blocks_overlap_only_where_they_connect(name, m):
             if b - a == 1:
                 sock = int(m["block_last_seg"][a])
                 width = float(m["num_lanes"][sock] * m["lane_width"][sock])
-                mid, _ = lane_pose(m, sock, float(m["length"][sock]), 0.5 * width)
+                mid, _ = closed_form_point(m, sock, float(m["length"][sock]), 0.5 * width)
                 outside = inter.difference(Point(*mid).buffer(width)).area
                 assert outside < 0.05, (name, a, b, outside)
                 # Away from the seam, MetaDrive's sidewalk clearance.
-                seam_xy, _ = lane_pose(m, sock, float(m["length"][sock]), 0.0)
+                seam_xy, _ = closed_form_point(m, sock, float(m["length"][sock]), 0.0)
                 far = polys[a].difference(Point(*seam_xy).buffer(2 * width + generator.CLEARANCE + 1))
                 assert far.is_empty or far.distance(polys[b]) >= generator.CLEARANCE - 0.01
             else:
@@ -475,7 +462,7 @@ def test_localize_returns_the_lane_segment_and_its_frenet(pos, data):
     s = data.draw(st.floats(0.05 * length, 0.95 * length), label="s")
     lane = data.draw(st.integers(0, lanes - 1), label="lane")
     d = (lane + 0.5 + data.draw(st.floats(-0.45, 0.45), label="offset in lane")) * w
-    xy, _ = lane_pose(m, seg, s, d)
+    xy, _ = closed_form_point(m, seg, s, d)
     rmap, polys = map_tools(pos)
     pt = jnp.asarray(xy, jnp.float32)
     s_all, d_all = _w2f(rmap, pt)
@@ -515,7 +502,7 @@ CCC = (LINE_CONTINUOUS, LINE_CONTINUOUS, LINE_BROKEN)  # an ordinary road
 
 
 def road_end(m, seg):
-    return lane_pose(m, seg, float(m["length"][seg]), 0.0)[0]
+    return closed_form_point(m, seg, float(m["length"][seg]), 0.0)[0]
 
 
 def twin_exit(m, approach, sockets):
@@ -571,7 +558,7 @@ def test_in_ramp_follows_metadrive():
         # It starts 10 m into the block, MetaDrive's lateral distance + a lane right of the
         # rightmost lane, and joins the acceleration road as its lane N.
         start = np.asarray(m["start_xy"][r0], np.float64)
-        expect, _ = lane_pose(m, extend, 10.0, (N - 0.5) * W + MD_RAMP_LATERAL + W - 0.5 * W)
+        expect, _ = closed_form_point(m, extend, 10.0, (N - 0.5) * W + MD_RAMP_LATERAL + W - 0.5 * W)
         np.testing.assert_allclose(start, expect, atol=0.01)
         assert list(m["successors"][r3]) == [acc, -1, -1] and m["succ_lane_offset"][r3, 0] == N
         assert m["spawnable"][segs].all()

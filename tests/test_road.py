@@ -17,6 +17,7 @@ from hypothesis import strategies as st
 
 from envs.safedrive import generator, road
 from envs.safedrive.types import EnvConfig
+from env_fixtures import closed_form_point
 
 from env_fixtures import (CONFIG, map_row, params, reset1, segment_polygon, single_segment_road,
                           unseen_bank_params)
@@ -41,22 +42,6 @@ def all_maps():
 
 
 MAPS = all_maps()
-
-
-def closed_form_point(m, seg, s, d):
-    """Float64 world point and heading at Frenet (s, d) of segment ``seg``: the arc through its
-    centre (d to the right of the reference line)."""
-    x0, y0 = (float(v) for v in m["start_xy"][seg])
-    psi0 = float(m["start_heading"][seg])
-    kappa = float(m["curvature"][seg])
-    psi = psi0 + kappa * s
-    if abs(kappa) < 1e-12:
-        px, py = x0 + s * math.cos(psi0), y0 + s * math.sin(psi0)
-    else:
-        rho = 1.0 / kappa
-        cx, cy = x0 - rho * math.sin(psi0), y0 + rho * math.cos(psi0)
-        px, py = cx + rho * math.sin(psi), cy - rho * math.cos(psi)
-    return np.array([px + d * math.sin(psi), py - d * math.cos(psi)]), psi
 
 
 def wrap(a):

@@ -274,16 +274,15 @@ def _generate_straight_curve(seed: int, spec: MapSpec) -> dict[str, np.ndarray]:
     raise RuntimeError(f"could not generate a map for seed {seed} with {spec.num_blocks} blocks")
 
 
-def _pack(segments, block_kinds, spec: MapSpec) -> dict[str, np.ndarray]:
-    S, NB = spec.max_segments, spec.max_block_slots
-    n = len(segments)
-    out = dict(
+def _base_table(S: int, NB: int, lane_width: float, route_length: int) -> dict[str, np.ndarray]:
+    """The original ``RoadMap`` fields of an empty map of S segment rows and NB block slots."""
+    return dict(
         start_xy=np.zeros((S, 2), np.float32),
         start_heading=np.zeros(S, np.float32),
         length=np.zeros(S, np.float32),
         curvature=np.zeros(S, np.float32),
         num_lanes=np.zeros(S, np.int32),
-        lane_width=np.full(S, spec.lane_width, np.float32),
+        lane_width=np.full(S, lane_width, np.float32),
         left_line=np.zeros(S, np.int32),
         right_line=np.zeros(S, np.int32),
         successors=np.full((S, MAX_SUCCESSORS), -1, np.int32),
@@ -291,7 +290,7 @@ def _pack(segments, block_kinds, spec: MapSpec) -> dict[str, np.ndarray]:
         block_s0=np.zeros(S, np.float32),
         valid=np.zeros(S, bool),
         route=np.full(S, -1, np.int32),
-        route_length=np.int32(n),
+        route_length=np.int32(route_length),
         route_s0=np.zeros(S, np.float32),
         seg_route_pos=np.full(S, -1, np.int32),
         block_kind=np.full(NB, -1, np.int32),
@@ -299,6 +298,12 @@ def _pack(segments, block_kinds, spec: MapSpec) -> dict[str, np.ndarray]:
         block_last_seg=np.zeros(NB, np.int32),
         block_length=np.zeros(NB, np.float32),
     )
+
+
+def _pack(segments, block_kinds, spec: MapSpec) -> dict[str, np.ndarray]:
+    S, NB = spec.max_segments, spec.max_block_slots
+    n = len(segments)
+    out = _base_table(S, NB, spec.lane_width, route_length=n)
     route_s = 0.0
     block_s = {}
     for i, (xy, heading, length, curvature, block) in enumerate(segments):
@@ -503,28 +508,7 @@ def _pack_blocks(blocks: list, used: list, spec: MapSpec) -> dict[str, np.ndarra
         if b + 1 < len(blocks):
             socket = gid[b][block.sockets[used[b]]]
             edges += [(socket, gid[b + 1][e], 0) for e in blocks[b + 1].entries]
-    out = dict(
-        start_xy=np.zeros((S, 2), np.float32),
-        start_heading=np.zeros(S, np.float32),
-        length=np.zeros(S, np.float32),
-        curvature=np.zeros(S, np.float32),
-        num_lanes=np.zeros(S, np.int32),
-        lane_width=np.full(S, spec.lane_width, np.float32),
-        left_line=np.zeros(S, np.int32),
-        right_line=np.zeros(S, np.int32),
-        successors=np.full((S, MAX_SUCCESSORS), -1, np.int32),
-        block=np.full(S, -1, np.int32),
-        block_s0=np.zeros(S, np.float32),
-        valid=np.zeros(S, bool),
-        route=np.full(S, -1, np.int32),
-        route_length=np.int32(len(route)),
-        route_s0=np.zeros(S, np.float32),
-        seg_route_pos=np.full(S, -1, np.int32),
-        block_kind=np.full(NB, -1, np.int32),
-        block_first_seg=np.zeros(NB, np.int32),
-        block_last_seg=np.zeros(NB, np.int32),
-        block_length=np.zeros(NB, np.float32),
-    )
+    out = _base_table(S, NB, spec.lane_width, route_length=len(route))
     out.update(_empty_extra_fields(S, NB))
     for i, (b, local, seg) in enumerate(rows):
         out["start_xy"][i] = seg.xy
