@@ -55,6 +55,9 @@ def build_parser() -> argparse.ArgumentParser:
                       help="the env's unseen test maps (default) or its training maps")
     maps.add_argument("--seeds", type=_seed_range, metavar="START:STOP",
                       help="SafeDrive only: the maps of these seeds instead")
+    maps.add_argument("--scenario", metavar="NAME",
+                      help="SafeDrive only: a named scenario family (in_ramp, sharp_left, "
+                           "roundabout, intersection) on the test seeds")
     p.add_argument("--groups", type=_positive, default=10, help="groups of episodes (10)")
     p.add_argument("--episodes", type=_positive, default=20, help="episodes per group (20)")
     p.add_argument("--max-steps", type=_positive, default=1000, help="steps before an episode is cut")
@@ -93,11 +96,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         static, run, trainer, spec, state = load_run(args.checkpoint)
-        if args.seeds is not None:
+        if args.seeds is not None or args.scenario is not None:
             if not hasattr(spec.env, "make_params"):
-                raise ValueError(f"--seeds needs a SafeDrive env, the run used {run.env}")
-            env_params, maps_name = spec.env.make_params(seeds=args.seeds), \
-                f"seeds {args.seeds.start}-{args.seeds.stop - 1}"
+                flag = "--seeds" if args.seeds is not None else "--scenario"
+                raise ValueError(f"{flag} needs a SafeDrive env, the run used {run.env}")
+            env_params = spec.env.make_params(seeds=args.seeds, scenario=args.scenario)
+            maps_name = (f"scenario {args.scenario}" if args.scenario is not None
+                         else f"seeds {args.seeds.start}-{args.seeds.stop - 1}")
         else:
             env_params = spec.test_params if args.maps == "test" else spec.train_params
             maps_name = f"{args.maps} maps"

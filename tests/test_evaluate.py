@@ -44,7 +44,22 @@ def test_evaluate_refuses_bad_input(run_dir, tmp_path, capsys):
     assert "no checkpoint.msgpack" in capsys.readouterr().err
     assert evaluate.main(["--checkpoint", str(run_dir), "--seeds", "0:5"]) == 2  # probe env
     assert "--seeds needs a SafeDrive env" in capsys.readouterr().err
+    assert evaluate.main(["--checkpoint", str(run_dir), "--scenario", "in_ramp"]) == 2
+    assert "--scenario needs a SafeDrive env" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         evaluate.main(["--checkpoint", str(run_dir), "--groups", "0"])
     with pytest.raises(SystemExit):
         evaluate.main(["--checkpoint", str(run_dir), "--seeds", "9:3"])
+
+
+def test_safedrive_scenario_params_hold_their_block():
+    import envs
+    from envs.safedrive import generator
+
+    env = envs.make("SafeDrive-v0")
+    with pytest.raises(ValueError, match="scenario must be one of"):
+        env.make_params(scenario="loop")
+    for name, kind in generator.SCENARIO_BLOCK.items():
+        maps = env.make_params(scenario=name, seeds=range(5, 8)).maps
+        assert maps.length.shape[0] == 3
+        assert np.all(np.any(np.asarray(maps.block_kind) == kind, axis=1)), name

@@ -58,13 +58,24 @@ class SafeDriveEnv(Environment[State, EnvParams]):
         c = self.config
         return _map_bank(start_seed, num_maps, c.num_blocks, c.num_lanes, c.lane_width, c.max_segments)
 
-    def make_params(self, test: bool = False, seeds: range | None = None, **overrides) -> EnvParams:
+    def make_params(self, test: bool = False, seeds: range | None = None,
+                    scenario: str | None = None, **overrides) -> EnvParams:
         """``EnvParams`` on the training bank (``test=True``: the test bank; ``seeds``: maps of
-        those seeds), validated."""
+        those seeds; ``scenario``: maps of a named scenario family, ``generator.SCENARIOS``, on
+        the test seeds unless ``seeds`` are given), validated."""
         c = self.config
-        if seeds is not None:
-            if not isinstance(seeds, range) or len(seeds) < 1 or seeds.step != 1 or seeds.start < 0:
-                raise ValueError(f"seeds must be a non-empty range of map seeds >= 0, got {seeds!r}")
+        if seeds is not None and (not isinstance(seeds, range) or len(seeds) < 1
+                                  or seeds.step != 1 or seeds.start < 0):
+            raise ValueError(f"seeds must be a non-empty range of map seeds >= 0, got {seeds!r}")
+        if scenario is not None:
+            if scenario not in generator.SCENARIOS:
+                raise ValueError(f"scenario must be one of {sorted(generator.SCENARIOS)}, "
+                                 f"got {scenario!r}")
+            seeds = seeds if seeds is not None else range(c.test_start_seed,
+                                                          c.test_start_seed + c.num_test_maps)
+            maps = generator.make_map_bank(
+                seeds, generator.scenario_spec(scenario, c.num_lanes, c.lane_width))
+        elif seeds is not None:
             maps = self._bank(seeds.start, len(seeds))
         elif test:
             maps = self._bank(c.test_start_seed, c.num_test_maps)
