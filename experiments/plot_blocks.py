@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import math
+from types import SimpleNamespace
 
 import matplotlib
 
@@ -22,7 +23,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from envs.safedrive import generator  # noqa: E402
-from envs.safedrive.road import LINE_BROKEN, LINE_CONTINUOUS  # noqa: E402
+from envs.safedrive.road import LINE_BROKEN, LINE_CONTINUOUS, frenet_to_world  # noqa: E402
 
 PANELS = [
     ("Straight", "S"), ("Curve", "C"), ("InRamp", "r"), ("OutRamp", "R"),
@@ -31,19 +32,12 @@ PANELS = [
 
 
 def _points(m, seg, d, step=1.0):
-    x0, y0 = (float(v) for v in m["start_xy"][seg])
-    psi0 = float(m["start_heading"][seg])
+    """(x, y) numpy arrays along segment ``seg`` of map dict ``m`` at lateral offset ``d``."""
     length = float(m["length"][seg])
-    kappa = float(m["curvature"][seg])
     s = np.linspace(0.0, length, max(2, int(math.ceil(length / step)) + 1))
-    psi = psi0 + kappa * s
-    if abs(kappa) < 1e-12:
-        px, py = x0 + s * math.cos(psi0), y0 + s * math.sin(psi0)
-    else:
-        rho = 1.0 / kappa
-        cx, cy = x0 - rho * math.sin(psi0), y0 + rho * math.cos(psi0)
-        px, py = cx + rho * np.sin(psi), cy - rho * np.cos(psi)
-    return px + d * np.sin(psi), py - d * np.cos(psi)
+    xy, _ = frenet_to_world(SimpleNamespace(**m), np.full(s.shape, seg), s, np.full(s.shape, d))
+    xy = np.asarray(xy)
+    return xy[:, 0], xy[:, 1]
 
 
 def _line(ax, m, seg, d, kind, colour="k", lw=0.9):
