@@ -253,16 +253,12 @@ class SafeDriveEnv(Environment[State, EnvParams]):
         ego_obs = observation.ego_features(road, ego.seg, ego.s, ego.d, kin.heading, kin.speed,
                                            ego.last_action, ego.prev_heading)
         navi = observation.navigation_features(road, ego.route_pos, xy, kin.heading)
-        scan = observation.lidar_features(xy, kin.heading, cars, objects, self.config.num_lidar_rays,
-                                          params.lidar_range)
+        boxes = observation.all_boxes(cars, objects)
+        scan = observation.lidar_features(xy, kin.heading, boxes, objects,
+                                          self.config.num_lidar_rays, params.lidar_range)
         obs = jnp.concatenate([ego_obs, navi, scan]).astype(jnp.float32)
 
-        box_xy = jnp.concatenate([cars.xy, objects.box_xy])
-        box_heading = jnp.concatenate([cars.heading, objects.box_heading])
-        box_length = jnp.concatenate([cars.spec.length, objects.box_length])
-        box_width = jnp.concatenate([cars.spec.width, objects.box_width])
-        box_speed = jnp.concatenate([cars.speed, jnp.zeros_like(objects.box_length)])
-        box_valid = jnp.concatenate([cars.valid, objects.box_valid])
+        box_xy, box_heading, box_length, box_width, box_speed, box_valid = boxes
         ttc = feasibility.min_ttc(xy, kin.heading, kin.speed, ego.spec.length, ego.spec.width,
                                   box_xy, box_heading, box_length, box_width, box_speed, box_valid,
                                   objects.circle_xy, objects.circle_radius, objects.circle_valid,

@@ -96,13 +96,20 @@ def navigation_features(road: RoadMap, route_pos, xy, heading):
                             _checkpoint_features(road, seg_next, xy, heading)])
 
 
-def lidar_features(xy, heading, traffic, objects, num_rays: int, max_range):
-    """(num_rays,) lidar over traffic cars, static boxes and circles."""
-    box_xy = jnp.concatenate([traffic.xy, objects.box_xy])
-    box_heading = jnp.concatenate([traffic.heading, objects.box_heading])
-    box_length = jnp.concatenate([traffic.spec.length, objects.box_length])
-    box_width = jnp.concatenate([traffic.spec.width, objects.box_width])
-    box_valid = jnp.concatenate([traffic.valid, objects.box_valid])
+def all_boxes(traffic, objects):
+    """Every box of the scene, traffic cars first, then broken-down cars and barriers:
+    ``(xy (N, 2), heading, length, width, speed, valid)``, each (N,) but ``xy``."""
+    return (jnp.concatenate([traffic.xy, objects.box_xy]),
+            jnp.concatenate([traffic.heading, objects.box_heading]),
+            jnp.concatenate([traffic.spec.length, objects.box_length]),
+            jnp.concatenate([traffic.spec.width, objects.box_width]),
+            jnp.concatenate([traffic.speed, jnp.zeros_like(objects.box_length)]),
+            jnp.concatenate([traffic.valid, objects.box_valid]))
+
+
+def lidar_features(xy, heading, boxes, objects, num_rays: int, max_range):
+    """(num_rays,) lidar over ``boxes`` (from :func:`all_boxes`) and the objects' circles."""
+    box_xy, box_heading, box_length, box_width, _, box_valid = boxes
     return lidar.lidar_scan(xy, heading, box_xy, box_heading, box_length, box_width, box_valid,
                             objects.circle_xy, objects.circle_radius, objects.circle_valid,
                             num_rays=num_rays, max_range=max_range)

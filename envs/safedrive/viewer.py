@@ -133,7 +133,11 @@ def lidar_from_obs(obs) -> np.ndarray:
 
 @functools.lru_cache(maxsize=8)
 def _jitted_lidar(num_rays: int):
-    return jax.jit(functools.partial(observation.lidar_features, num_rays=num_rays))
+    def scan(xy, heading, traffic, objects, max_range):
+        boxes = observation.all_boxes(traffic, objects)
+        return observation.lidar_features(xy, heading, boxes, objects, num_rays, max_range)
+
+    return jax.jit(scan)
 
 
 def compute_lidar(state, num_rays: int = 30, max_range: float = 50.0) -> np.ndarray:
