@@ -2,6 +2,7 @@
 
     python experiments/bench_env.py                      # 1, 256, 1024, 4096 envs
     python experiments/bench_env.py --devices 2 --json   # one XLA host device per core
+    python experiments/bench_env.py --env SafeDriveFull-v0 # MetaDrive's whole block vocabulary
 
 Each measurement jits ``steps`` auto-reset batch steps into one ``lax.scan``; the first call
 (compile + run) is timed separately as ``compile_s`` and excluded; then ``repeats`` calls are
@@ -28,6 +29,9 @@ def parse_args(argv=None):
                         "--xla_force_host_platform_device_count)")
     p.add_argument("--traffic-density", type=float, default=0.12)
     p.add_argument("--accident-prob", type=float, default=0.8)
+    p.add_argument("--env", default="SafeDrive-v0",
+                   help="env id (envs.registered(): SafeDrive-v0 Straight/Curve maps, "
+                        "SafeDriveFull-v0 every block, SafeDrive-<Scenario>-v0)")
     p.add_argument("--json", action="store_true", help="print one JSON object per line")
     args = p.parse_args(argv)
     for name in ("steps", "repeats", "devices"):
@@ -48,7 +52,9 @@ def main(argv=None):
 
     import envs
 
-    env = envs.make("SafeDrive-v0")
+    if args.env not in envs.registered():
+        sys.exit(f"--env must be one of {envs.registered()}, got {args.env!r}")
+    env = envs.make(args.env)
     params = env.make_params(traffic_density=args.traffic_density, accident_prob=args.accident_prob)
     ndev = args.devices
     if len(jax.devices()) < ndev:
@@ -95,7 +101,7 @@ def main(argv=None):
             total_ends += int(jnp.sum(ends))
         sps = num_envs * args.steps / best
         peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
-        row = dict(num_envs=num_envs, devices=ndev, steps_per_s=round(sps, 1),
+        row = dict(env=args.env, num_envs=num_envs, devices=ndev, steps_per_s=round(sps, 1),
                    compile_s=round(compile_s, 2), step_ms=round(1000 * best / args.steps, 3),
                    episode_ends_per_step=round(total_ends / (args.repeats * args.steps), 2),
                    peak_rss_mb=round(peak_mb, 1), traffic_density=args.traffic_density,

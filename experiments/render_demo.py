@@ -39,7 +39,7 @@ def pick_scene(env, params, seed: int, candidates: int = 16):
     boxes = objects.box_valid.sum(axis=1)
     good = np.flatnonzero((cones >= 12) & (boxes >= 1))
     i = int(good[0]) if good.size else int(np.argmax(cones + 12 * boxes))
-    return keys[i], viewer.pull_env(states, i)
+    return keys[i], env.with_road(viewer.pull_env(states, i), params)
 
 
 def trajectory_episodes(env, params, map_index: int, episodes: int, steps: int, seed: int):
@@ -52,7 +52,7 @@ def trajectory_episodes(env, params, map_index: int, episodes: int, steps: int, 
         state, _ = env.reset(key, one_map)
 
         def body(st, _):
-            st, ts = env.step(st, route_following_action(st, speed), one_map)
+            st, ts = env.step(st, route_following_action(st, one_map, speed), one_map)
             event = ts.info.crash_vehicle | ts.info.crash_object | ts.info.out_of_road
             xy = jnp.stack([st.ego.kin.x, st.ego.kin.y])
             return st, (xy, event, ts.terminated | ts.truncated)

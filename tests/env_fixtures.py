@@ -53,6 +53,11 @@ step1 = jax.jit(ENV.step)
 reset_batch = jax.jit(jax.vmap(ENV.reset, in_axes=(0, None)))
 
 
+def road(states, p):
+    """The map(s) of ``states`` (one env or a batch) drawn from the bank of ``p``."""
+    return ENV.with_road(states, p).road
+
+
 def keys(seed: int, n: int) -> jax.Array:
     return jax.random.split(jax.random.key(seed), n)
 
@@ -71,7 +76,7 @@ rollout_open = jax.jit(_rollout_open)
 
 def _rollout_ctrl(state, lane, target_speed, p):
     def body(st, _):
-        a = controllers.route_following_action(st, target_speed, lane=lane)
+        a = controllers.route_following_action(st, p, target_speed, lane=lane)
         st, ts = ENV.step(st, a, p)
         t = st.traffic
         extra = dict(action=a, speed=st.ego.kin.speed, d=st.ego.d, seg=st.ego.seg,

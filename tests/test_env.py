@@ -25,7 +25,7 @@ from envs.safedrive.types import FEASIBLE, INFEASIBLE, EnvConfig
 from env_fixtures import (ACCIDENTS_ONLY, AUTO_BATCH, CONFIG, CTRL_BATCH, EMPTY, ENV,
                           OPEN_STEPS, RESET_BATCH, auto_batch_fn, float_leaves, keys, params,
                           reset1, reset_batch, rollout_ctrl, rollout_open, single_segment_road,
-                          shapely_box, step1, to_numpy, tree_index, tree_stack)
+                          road, shapely_box, step1, to_numpy, tree_index, tree_stack)
 
 W = CONFIG.lane_width
 ROAD_W = CONFIG.num_lanes * W
@@ -85,7 +85,7 @@ def test_reset_observation_closed_forms():
     np.testing.assert_array_equal(ts.cost, 0.0)
     np.testing.assert_array_equal(ts.obs, ts.final_obs)
     total = np.array([float(r.route_s0[r.route_length - 1] + r.length[r.route[r.route_length - 1]])
-                      for r in (tree_index(states.road, i) for i in range(4))])
+                      for r in (tree_index(road(states, params(**EMPTY)), i) for i in range(4))])
     np.testing.assert_allclose(np.asarray(info.route_completion)[:4], 5.0 / total, rtol=1e-5)
     np.testing.assert_array_equal(info.feasibility, FEASIBLE)  # at rest, aligned, nothing near
 
@@ -417,7 +417,7 @@ def lane_keeper():
     p = params(**EMPTY)
     states = one_state_per_map(p)
     ts, extra = drive(states, 8.0, p)
-    return to_numpy(states), ts, extra
+    return to_numpy(ENV.with_road(states, p)), ts, extra
 
 
 def test_lane_keeper_reaches_the_destination_on_most_training_maps(lane_keeper):
@@ -646,7 +646,7 @@ def test_out_of_road_costs_1_gives_minus_5_and_terminates():
         assert ts.cost[t] == 1.0 and (ts.cost[:t] == 0.0).all()
         assert ts.info.feasibility[t] == INFEASIBLE
         seg = int(states.ego.seg[t])
-        assert float(states.road.curvature[t, seg]) == 0.0  # still on the straight first block
+        assert float(road(states, p).curvature[t, seg]) == 0.0  # still on the straight first block
         if penalties:
             np.testing.assert_allclose(ts.reward[t], -5.0, atol=1e-6)
         else:
@@ -727,7 +727,7 @@ def test_wrong_action_shape_fails_at_trace_time(shape):
 
 def test_controller_action_is_in_range():
     states, _ = reset_batch(keys(600, RESET_BATCH), params())
-    a = jax.jit(jax.vmap(controllers.route_following_action))(states)
+    a = jax.jit(jax.vmap(controllers.route_following_action, in_axes=(0, None)))(states, params())
     assert a.shape == (RESET_BATCH, 2)
     assert float(jnp.abs(a).max()) <= 1.0
     np.testing.assert_allclose(np.asarray(a[:, 1]), 1.0)  # at rest, below 8 m/s: full throttle

@@ -16,7 +16,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from envs.safedrive import generator, road
-from envs.safedrive.types import EnvConfig
+from envs.safedrive.types import EnvConfig, road_of
 from env_fixtures import closed_form_point
 
 from env_fixtures import (CONFIG, map_row, params, reset1, segment_polygon, single_segment_road,
@@ -269,7 +269,7 @@ def test_reset_draws_its_road_from_the_bank_of_its_params():
             state, _ = reset1(jax.random.key(k), p)
             j = int(state.map_index)
             seen.add(j)
-            for name, v in vars(state.road).items():
+            for name, v in vars(road_of(p.maps, state.map_index)).items():
                 np.testing.assert_array_equal(np.asarray(v), np.asarray(getattr(bank, name))[j],
                                               err_msg=name)
         assert len(seen) > 1  # the map index depends on the key

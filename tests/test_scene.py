@@ -17,7 +17,7 @@ from hypothesis import strategies as st
 from envs.safedrive import dynamics, generator
 from envs.safedrive.types import CONES_PER_SCENE
 
-from env_fixtures import (CONFIG, RESET_BATCH, keys, params, reset_batch, shapely_box,
+from env_fixtures import (CONFIG, ENV, RESET_BATCH, keys, params, reset_batch, shapely_box,
                           shapely_circle, to_numpy)
 
 NB = CONFIG.num_blocks
@@ -32,8 +32,9 @@ TRAFFIC_SIZES = {(4.3, 1.7), (4.6, 1.85), (4.87, 2.046), (5.74, 2.3)}  # MetaDri
 @functools.lru_cache(maxsize=None)
 def scenes(seed: int, **overrides):
     """The numpy states of RESET_BATCH resets with ``params(**overrides)``."""
-    states, ts = reset_batch(keys(seed, RESET_BATCH), params(**overrides))
-    return to_numpy(states), to_numpy(ts)
+    p = params(**overrides)
+    states, ts = reset_batch(keys(seed, RESET_BATCH), p)
+    return to_numpy(ENV.with_road(states, p)), to_numpy(ts)
 
 
 def frenet64(road, i, seg, xy):

@@ -18,7 +18,7 @@ from PIL import Image
 from envs.safedrive import viewer
 from envs.safedrive.road import frenet_to_world, world_to_frenet
 
-from env_fixtures import EMPTY, keys, params, reset1, step1, tree_stack
+from env_fixtures import EMPTY, ENV, keys, params, reset1, step1, tree_stack
 
 SIZE = (400, 300)  # (W, H): not square, so a swapped axis shows
 TOL = 14  # per channel, for antialiased interiors
@@ -38,7 +38,7 @@ def busy():
     p = params(accident_prob=1.0, traffic_density=0.2)
     for k in keys(7, 40):
         state, ts = reset1(k, p)
-        s = viewer.to_numpy(state)
+        s = viewer.to_numpy(ENV.with_road(state, p))
         small = s.objects.circle_valid & (s.objects.circle_radius < 0.3)
         if small.sum() >= 12 and s.objects.box_valid.any() and s.traffic.valid.sum() >= 3:
             return s, viewer.to_numpy(ts)
@@ -49,7 +49,7 @@ def busy():
 def empty():
     """A reset state without traffic or accidents (numpy), its timestep, and the jax state."""
     state, ts = reset1(jax.random.key(3), params(**EMPTY))
-    return viewer.to_numpy(state), viewer.to_numpy(ts), state
+    return viewer.to_numpy(ENV.with_road(state, params(**EMPTY))), viewer.to_numpy(ts), state
 
 
 def test_shape_dtype_and_bad_input(busy):
@@ -249,7 +249,7 @@ def test_pull_env_episode_points_and_gif_frame_count(empty, tmp_path):
     states, tss = [state], [ts]
     for _ in range(5):
         jax_state, step_ts = step1(jax_state, jnp.array([0.0, 1.0]), p)
-        states.append(viewer.to_numpy(jax_state))
+        states.append(viewer.to_numpy(ENV.with_road(jax_state, p)))
         tss.append(viewer.to_numpy(step_ts))
     stacked, stacked_ts = viewer.to_numpy(tree_stack(states)), viewer.to_numpy(tree_stack(tss))
     one = viewer.pull_env(stacked, 3)

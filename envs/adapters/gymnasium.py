@@ -90,7 +90,7 @@ class SafeDriveGymEnv(gymnasium.Env):
             return None
         from envs.safedrive import viewer
 
-        return viewer.render_state(jax.tree_util.tree_map(np.asarray, self._state))
+        return viewer.render_state(self.env.with_road(self._state, self.params))
 
 
 class SafeDriveVectorEnv(gymnasium.vector.VectorEnv):

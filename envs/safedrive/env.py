@@ -28,17 +28,15 @@ from envs.safedrive.geometry import box_circle_overlap, boxes_overlap
 from envs.safedrive.road import (LINE_CONTINUOUS, RoadMap, frenet_on_segment, frenet_to_world,
                                  localize, reference_pose)
 from envs.safedrive.types import (OBS_SIZE, EgoState, EnvConfig, EnvParams, Info, State,
-                                  validate_params)
+                                  road_of, validate_params)
 
 SPAWN_LONGITUDE = 5.0
 ARRIVE_WINDOW = 5.0
 
 
 @functools.lru_cache(maxsize=16)
-def _map_bank(start_seed: int, num_maps: int, num_blocks: int, num_lanes: int, lane_width: float,
-              max_segments: int) -> RoadMap:
-    spec = generator.MapSpec(num_blocks, num_lanes, lane_width, max_segments)
-    return generator.make_map_bank(range(start_seed, start_seed + num_maps), spec)
+def _map_bank(config: EnvConfig, start_seed: int, num_maps: int) -> RoadMap:
+    return generator.make_map_bank(range(start_seed, start_seed + num_maps), config.map_spec())
 
 
 class SafeDriveEnv(Environment[State, EnvParams]):
@@ -55,8 +53,7 @@ class SafeDriveEnv(Environment[State, EnvParams]):
         self.config = config if config is not None else EnvConfig()
 
     def _bank(self, start_seed: int, num_maps: int) -> RoadMap:
-        c = self.config
-        return _map_bank(start_seed, num_maps, c.num_blocks, c.num_lanes, c.lane_width, c.max_segments)
+        return _map_bank(self.config, start_seed, num_maps)
 
     def make_params(self, test: bool = False, seeds: range | None = None,
                     scenario: str | None = None, **overrides) -> EnvParams:
@@ -81,6 +78,11 @@ class SafeDriveEnv(Environment[State, EnvParams]):
             maps = self._bank(c.test_start_seed, c.num_test_maps)
         else:
             maps = self._bank(c.train_start_seed, c.num_train_maps)
+        spawn_roads = np.asarray(jnp.sum(maps.spawnable & maps.valid & (maps.block >= 1), axis=-1))
+        most = scene.max_spawn_rows(maps.num_segments, c.num_blocks)
+        if spawn_roads.max() > most:
+            raise ValueError(f"a map has {int(spawn_roads.max())} traffic spawn roads; resets "
+                             f"sample traffic on at most {most}")
         unknown = set(overrides) - set(EnvParams.__dataclass_fields__) - {"maps", "dynamics"}
         if unknown:
             raise ValueError(f"unknown EnvParams field(s): {sorted(unknown)}")
@@ -111,13 +113,19 @@ class SafeDriveEnv(Environment[State, EnvParams]):
         """Parameters drawing episodes from the unseen test map bank."""
         return self.make_params(test=True)
 
+    @staticmethod
+    def with_road(state: State, params: EnvParams) -> State:
+        """``state`` (one env or stacked) with its map filled in as ``state.road``, for viewers
+        and analysis; the env itself reads the map from ``params``."""
+        return state.replace(road=road_of(params.maps, state.map_index))
+
     # ------------------------------------------------------------------ reset
     def reset(self, key: jax.Array, params: EnvParams) -> tuple[State, TimeStep]:
         c = self.config
         k_map, k_lane, k_acc, k_traffic, k_ego, k_phase, k_next = jax.random.split(key, 7)
         num_maps = params.maps.length.shape[0]
         map_index = jax.random.randint(k_map, (), 0, num_maps)
-        road = jax.tree_util.tree_map(lambda x: x[map_index], params.maps)
+        road = road_of(params.maps, map_index)
 
         seg = road.route[0]
         lane = jax.random.randint(k_lane, (), 0, road.num_lanes[seg])
@@ -136,8 +144,8 @@ class SafeDriveEnv(Environment[State, EnvParams]):
         zero = jnp.bool_(False)
         info, obs = self._observe(road, ego, cars, objects, params, zero, zero, zero, zero,
                                   jnp.int32(0), map_index, jnp.int32(0))
-        state = State(road=road, ego=ego, traffic=cars, objects=objects, info=info,
-                      step=jnp.int32(0), map_index=map_index, key=k_next)
+        state = State(ego=ego, traffic=cars, objects=objects, info=info, step=jnp.int32(0),
+                      map_index=map_index, key=k_next)
         ts = TimeStep(obs=obs, reward=jnp.float32(0.0), cost=jnp.float32(0.0),
                       terminated=zero, truncated=zero, final_obs=obs, info=info)
         return state, ts
@@ -150,7 +158,7 @@ class SafeDriveEnv(Environment[State, EnvParams]):
                 f"action must have shape ({self.action_size},) = [steering, throttle/brake] in "
                 f"[-1, 1]; got shape {action.shape} (vmap the env for a batch)")
         c = self.config
-        road, ego = state.road, state.ego
+        road, ego = road_of(params.maps, state.map_index), state.ego
         nonfinite = jnp.sum(~jnp.isfinite(action)).astype(jnp.int32)
         action = dynamics.sanitize_action(action)
 
@@ -161,8 +169,9 @@ class SafeDriveEnv(Environment[State, EnvParams]):
         loc = localize(road, new_xy, jnp.stack([ego.seg, next_seg]))
 
         cars = traffic.step_traffic(
-            state.traffic, state.objects, road, ego.route_pos, loc.seg, loc.s, loc.d, kin.speed,
-            ego.spec.length, ego.spec.width, params.traffic_speed_kmh, params.dynamics, state.step)
+            state.traffic, state.objects, road, ego.route_pos, loc.seg, loc.s, loc.d, new_xy,
+            kin.speed, ego.spec.width, params.traffic_speed_kmh, params.dynamics, state.step,
+            junctions=c.junctions)
 
         crash_vehicle, hit_solid_object, hit_circle = self._collisions(kin, ego.spec, cars,
                                                                         state.objects)
@@ -190,11 +199,14 @@ class SafeDriveEnv(Environment[State, EnvParams]):
         out_of_road = ~arrive & (~on_road | self._touches_edge(road, seg, s, d, kin, ego.spec))
 
         # Progress along the ego's lane since the last step (MetaDrive projects both positions
-        # on the current lane).
-        s_last, _ = frenet_on_segment(road, seg, jnp.stack([old.x, old.y]))
-        lane_d = (jnp.clip(jnp.floor(d / road.lane_width[seg]), 0, road.num_lanes[seg] - 1) + 0.5) \
-            * road.lane_width[seg]
-        progress = (s - s_last) * (1.0 + road.curvature[seg] * lane_d)
+        # on the current lane; off the route, on the route's current segment instead).
+        on_route = pos_of_seg >= 0
+        ref_seg = jnp.where(on_route, seg, road.route[route_pos])
+        ref_s, ref_d = frenet_on_segment(road, ref_seg, xy)
+        s_last, _ = frenet_on_segment(road, ref_seg, jnp.stack([old.x, old.y]))
+        lane_d = (jnp.clip(jnp.floor(ref_d / road.lane_width[ref_seg]), 0,
+                           road.num_lanes[ref_seg] - 1) + 0.5) * road.lane_width[ref_seg]
+        progress = (ref_s - s_last) * (1.0 + road.curvature[ref_seg] * lane_d)
         yaw_rate = observation.yaw_rate_feature(kin.heading, old.heading)
         yaw_ref, steer_ref = reward.curve_references(road, seg, lane_d, kin.speed)
         r = reward.step_reward(params, progress, kin.speed, arrive, out_of_road, crash_vehicle,
@@ -269,7 +281,11 @@ class SafeDriveEnv(Environment[State, EnvParams]):
         label = feasibility.label(params, kin.speed, ttc, rel_heading, ego.d, width - ego.d, width,
                                   ego.spec.width, crash_vehicle | crash_object, out_of_road, arrive)
         total = road.route_s0[road.route_length - 1] + road.length[road.route[road.route_length - 1]]
-        done_s = road.route_s0[jnp.maximum(road.seg_route_pos[ego.seg], 0)] + ego.s
+        # Along the route: on the ego's route segment (off the route: the last one it reached).
+        route_seg = road.route[ego.route_pos]
+        s_on_route = jnp.where(road.seg_route_pos[ego.seg] >= 0, ego.s,
+                               frenet_on_segment(road, route_seg, xy)[0])
+        done_s = road.route_s0[ego.route_pos] + jnp.clip(s_on_route, 0.0, road.length[route_seg])
         info = Info(crash_vehicle=crash_vehicle, crash_object=crash_object, out_of_road=out_of_road,
                     arrive_dest=arrive,
                     route_completion=jnp.clip(done_s / total, 0.0, 1.0).astype(jnp.float32),

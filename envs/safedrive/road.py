@@ -166,7 +166,12 @@ def _chain_defaults(road: RoadMap) -> dict:
     first_socket = jnp.where(kind >= 0, jnp.asarray(road.block_last_seg), -1)[..., None]
     pad = jnp.full(kind.shape + (MAX_SUCCESSORS - 1,), -1, first_socket.dtype)
     out["block_sockets"] = jnp.concatenate([first_socket, pad], axis=-1).astype(jnp.int32)
-    out["block_accident_segs"] = jnp.full(kind.shape + (2,), -1, jnp.int32)
+    # MetaDrive's accident roads (block kinds 1 = Straight, 2 = Curve): a Straight's road; a
+    # Curve's bend and the straight after it.
+    first, last = jnp.asarray(road.block_first_seg), jnp.asarray(road.block_last_seg)
+    road_1 = jnp.where((kind == 1) | (kind == 2), first, -1)
+    road_2 = jnp.where((kind == 2) & (last != first), last, -1)
+    out["block_accident_segs"] = jnp.stack([road_1, road_2], axis=-1).astype(jnp.int32)
     return out
 
 
@@ -281,7 +286,8 @@ def localize(road: RoadMap, xy: jax.Array, preferred: jax.Array) -> Localization
         hit = (jnp.arange(num_seg) == preferred[i]) & (preferred[i] >= 0)
         rank = jnp.where(hit, i, rank)
     score = jnp.where(inside, rank, preferred.shape[0] + 1)
-    seg_inside = jnp.argmin(score)
+    # The first segment of the lowest score (two min-reductions: cheaper than an argmin on CPU).
+    seg_inside = jnp.min(jnp.where(score == jnp.min(score), jnp.arange(num_seg), num_seg))
     on_road = jnp.any(inside)
     # Off road: keep the first preferred segment so (s, d) still say where the point lies.
     fallback = jnp.where(preferred[0] >= 0, preferred[0], 0)

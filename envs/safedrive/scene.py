@@ -1,22 +1,27 @@
 """Reset-time sampling of accident scenes and traffic, after MetaDrive's managers.
 
-Accidents (``TrafficObjectManager``): each Straight or Curve block after the first holds a scene
-with probability ``accident_prob``. With probability 0.67 it is a cone taper on the leftmost or
-rightmost lane, centred 15 m before the block's end: 12 cones, 2 m apart from -12 m to +10 m,
-set 0, 1, 2, 3, 3, 3, 3, 3, 3, 2, 1, 0 m in from the lane's outer edge. Otherwise either a
-broken-down car (random type, static) with a warning triangle 10 m behind it, or a barrier, each
-equally likely, at a lane centre: the rightmost lane with probability 1/2, else one of the
-others; on a random road of the block, in that road's second half. The barrier is 0.6 m along the
-lane and 2.0 m across it, the footprint MetaDrive's recorded lidar scenes show (the calibration
-data in ``shared/``; MetaDrive's class constants say 2.0 x 0.3).
+Accidents (``TrafficObjectManager``): each Straight, Curve, InRamp or OutRamp block after the first
+holds a scene with probability ``accident_prob``, on the roads MetaDrive allows
+(``RoadMap.block_accident_segs``: ``road_1``, ``road_2``). With probability 0.67 it is a cone
+taper on the leftmost or rightmost lane of road_2 of a Curve, road_1 of a Straight or a random one
+of a ramp's two (always the leftmost lane on a ramp's road_2), centred 15 m before the road's end:
+12 cones, 2 m apart from -12 m to +10 m, set 0, 1, 2, 3, 3, 3, 3, 3, 3, 2, 1, 0 m in from the
+lane's outer edge. Otherwise either a broken-down car (random type, static) with a warning
+triangle 10 m behind it, or a barrier, each equally likely, at a lane centre: the rightmost lane
+with probability 1/2, else one of the others; on a random one of the block's accident roads, in
+that road's second half. The barrier is 0.6 m along the lane and 2.0 m across it, the footprint
+MetaDrive's recorded lidar scenes show (the calibration data in ``shared/``; MetaDrive's class
+constants say 2.0 x 0.3).
 
-Traffic (``TrafficManager``, Trigger mode): each block after the first has spawn slots every 10 m
-on its lanes, except a lane holding an accident and slots near a static object; the block gets
-``floor(floor(sum of its lane lengths / 10) * density)`` cars in random free slots. A block's cars stay parked until
-the ego reaches the road leading into the block.
+Traffic (``TrafficManager``, Trigger mode): every spawn road of a block after the first
+(``RoadMap.spawnable``) has slots every 10 m on its lanes, except a lane holding its block's
+accident and slots near a static object; the block gets
+``floor(floor(sum of its spawn roads' lane lengths / 10) * density)`` cars in random free slots. A
+block's cars stay parked until the ego reaches the road leading into the block.
 
 All positions are placed along the reference line (``s`` of the road's left edge); shapes are
-static: ``NB = num_blocks`` scene slots, ``NC = 12 * num_blocks`` circles, ``K`` traffic slots.
+static: ``NB = num_blocks`` scene slots, ``NC = 12 * num_blocks`` circles, ``K`` traffic slots,
+``max_spawn_rows * num_lanes * slots_per_segment`` spawn slots.
 """
 from __future__ import annotations
 
@@ -40,30 +45,48 @@ BARRIER_LENGTH = 0.6
 BARRIER_WIDTH = 2.0
 SPAWN_GAP = 10.0
 CAR_REACH = 0.5 * math.hypot(5.74, 2.3)  # half-diagonal of the largest traffic car (XL)
-# The longest block: a Curve with the widest arc plus the longest straight.
-_MAX_BLOCK_LENGTH = (
-    math.radians(generator.CURVE_ANGLE_DEG[1]) * (generator.CURVE_RADIUS[1] + 6 * 6.0 / 2)
-    + generator.STRAIGHT_LENGTH[1]
-)
-SLOTS_PER_LANE = int(math.ceil(_MAX_BLOCK_LENGTH / SPAWN_GAP))
 
 
-def block_to_segment(road: RoadMap, block: jax.Array, s_block: jax.Array):
-    """Segment and segment-local ``s`` of a point ``s_block`` metres into ``block``.
+#: Traffic spawn roads (``RoadMap.spawnable`` rows) of one block at most: an in-ramp's 8.
+SPAWN_ROWS_PER_BLOCK = 8
 
-    Args: ``block`` int (...), ``s_block`` (...). Returns (seg int32 (...), s (...)).
-    """
-    seg_ids = jnp.arange(road.num_segments)
-    in_block = (road.block[None, :] == block.reshape(-1, 1)) & road.valid[None, :]
-    starts_before = road.block_s0[None, :] <= s_block.reshape(-1, 1)
-    first = road.block_first_seg[block].reshape(-1)
-    seg = jnp.max(jnp.where(in_block & starts_before, seg_ids[None, :], first[:, None]), axis=1)
-    seg = seg.reshape(block.shape).astype(jnp.int32)
-    return seg, s_block - road.block_s0[seg]
+
+def max_spawn_rows(num_segments: int, num_blocks: int) -> int:
+    """Spawn roads a reset samples traffic on, for maps of ``num_segments`` rows (checked when
+    a map bank becomes ``EnvParams``)."""
+    return min(num_segments, num_blocks * SPAWN_ROWS_PER_BLOCK)
+
+
+def slots_per_segment(config: EnvConfig) -> int:
+    """Spawn slots per lane of one segment row: enough for the longest row any block builds
+    (a Curve's widest, longest arc measured on its outer edge)."""
+    outer_radius = generator.CURVE_RADIUS[1] + config.num_lanes * config.lane_width
+    longest = max(math.radians(generator.CURVE_ANGLE_DEG[1]) * outer_radius,
+                  generator.STRAIGHT_LENGTH[1], generator.FIRST_EXIT_LENGTH)
+    return int(math.ceil(longest / SPAWN_GAP))
 
 
 def _lane_centre(road: RoadMap, seg: jax.Array, lane: jax.Array) -> jax.Array:
     return (lane.astype(jnp.float32) + 0.5) * road.lane_width[seg]
+
+
+def _road_pick(key, ok: jax.Array) -> jax.Array:
+    """A uniformly random True column of each row of ``ok`` (NB, 2) (column 0 if none)."""
+    u = jax.random.uniform(key, ok.shape)
+    return jnp.argmax(jnp.where(ok, u, -1.0), axis=1)
+
+
+def _behind(road: RoadMap, seg, s, d, distance):
+    """The point ``distance`` metres behind ``(seg, s, d)`` along its lane: on the segment, or on
+    the lane's predecessor when it starts less than ``distance`` before (Frenet ``seg, s, d``)."""
+    back = s - distance
+    pred = road.predecessors[seg, 0]
+    use_pred = (back < 0.0) & (pred >= 0)
+    safe_pred = jnp.maximum(pred, 0)
+    pred_d = d + road.pred_lane_offset[seg, 0] * road.lane_width[seg]
+    return (jnp.where(use_pred, safe_pred, seg).astype(jnp.int32),
+            jnp.where(use_pred, road.length[safe_pred] + back, back),
+            jnp.where(use_pred, pred_d, d))
 
 
 def sample_accidents(key: jax.Array, road: RoadMap, config: EnvConfig, params: EnvParams):
@@ -74,44 +97,51 @@ def sample_accidents(key: jax.Array, road: RoadMap, config: EnvConfig, params: E
     """
     nb = config.num_blocks
     blocks = jnp.arange(1, nb + 1)
-    k_has, k_type, k_side, k_lane, k_s, k_car = jax.random.split(key, 6)
+    k_has, k_type, k_side, k_lane, k_s, k_car, k_road = jax.random.split(key, 7)
     kind = road.block_kind[blocks]
-    eligible = (kind == generator.BLOCK_STRAIGHT) | (kind == generator.BLOCK_CURVE)
+    roads = road.block_accident_segs[blocks]  # (NB, 2): MetaDrive's road_1, road_2
+    road_ok = roads >= 0
+    eligible = jnp.isin(kind, jnp.array(generator.ACCIDENT_BLOCKS)) & road_ok[:, 0]
     has_scene = eligible & (jax.random.uniform(k_has, (nb,)) < params.accident_prob)
     u_type = jax.random.uniform(k_type, (nb,))
     is_cone = has_scene & (u_type < CONE_SCENE_PROB)
     is_broken_car = has_scene & ~is_cone & (u_type < CONE_SCENE_PROB + 0.5 * (1 - CONE_SCENE_PROB))
     is_barrier = has_scene & ~is_cone & ~is_broken_car
-    block_len = road.block_length[blocks]
-    n_lanes = road.num_lanes[road.block_first_seg[blocks]]
+    is_ramp = (kind == generator.BLOCK_IN_RAMP) | (kind == generator.BLOCK_OUT_RAMP)
+    k_cone_road, k_box_road = jax.random.split(k_road)
 
-    # Cone taper on the leftmost or rightmost lane.
-    right_side = jax.random.uniform(k_side, (nb,)) < 0.5
+    # Cone taper: on road_2 of a Curve (the straight after the bend), road_1 of a Straight, a
+    # random one of a ramp's two; on the leftmost or rightmost lane (always the leftmost on a
+    # ramp's road_2), centred 15 m before the road's end (12 m after its start if shorter).
+    cone_col = jnp.where(kind == generator.BLOCK_CURVE, 1,
+                         jnp.where(is_ramp, _road_pick(k_cone_road, road_ok), 0))
+    cone_col = jnp.where(road_ok[jnp.arange(nb), cone_col], cone_col, 0)
+    cone_road = jnp.maximum(roads[jnp.arange(nb), cone_col], 0)
+    n_lanes = road.num_lanes[cone_road]
+    right_side = (jax.random.uniform(k_side, (nb,)) < 0.5) & ~(is_ramp & (cone_col == 1))
     cone_lane = jnp.where(right_side, n_lanes - 1, 0)
-    cone_s_block = (block_len - CONE_CENTRE_FROM_END)[:, None] + CONE_LONGITUDES[None, :]
-    cone_blocks = jnp.broadcast_to(blocks[:, None], cone_s_block.shape)
-    cone_seg, cone_s = block_to_segment(road, cone_blocks, cone_s_block)
-    width = road.lane_width[cone_seg] * road.num_lanes[cone_seg]
+    centre = jnp.maximum(road.length[cone_road] - CONE_CENTRE_FROM_END, -CONE_LONGITUDES[0])
+    cone_s = centre[:, None] + CONE_LONGITUDES[None, :]
+    cone_seg = jnp.broadcast_to(cone_road[:, None], cone_s.shape)
+    width = (road.lane_width[cone_road] * n_lanes)[:, None]
     cone_d = jnp.where(right_side[:, None], width - CONE_LATERALS[None, :], CONE_LATERALS[None, :])
     cone_xy, _ = frenet_to_world(road, cone_seg, cone_s, cone_d)
 
     # Broken-down car or barrier, with the car's warning triangle 10 m behind it: MetaDrive picks
     # the rightmost lane half of the time, else one of the others, and a random road of the
     # block, then a point in that road's second half.
-    k_lane_side, k_lane_idx, k_seg = jax.random.split(k_lane, 3)
-    other_lane = jax.random.randint(k_lane_idx, (nb,), 0, jnp.maximum(n_lanes - 1, 1))
-    scene_lane = jnp.where(jax.random.uniform(k_lane_side, (nb,)) < 0.5, n_lanes - 1, other_lane)
-    first, last = road.block_first_seg[blocks], road.block_last_seg[blocks]
-    box_seg = first + jax.random.randint(k_seg, (nb,), 0, last - first + 1)
+    box_seg = jnp.maximum(roads[jnp.arange(nb), _road_pick(k_box_road, road_ok)], 0)
+    box_lanes = road.num_lanes[box_seg]
+    k_lane_side, k_lane_idx = jax.random.split(k_lane)
+    other_lane = jax.random.randint(k_lane_idx, (nb,), 0, jnp.maximum(box_lanes - 1, 1))
+    scene_lane = jnp.where(jax.random.uniform(k_lane_side, (nb,)) < 0.5, box_lanes - 1, other_lane)
     box_s = jax.random.uniform(k_s, (nb,), minval=0.5, maxval=1.0) * road.length[box_seg]
-    scene_s_block = road.block_s0[box_seg] + box_s
     box_d = _lane_centre(road, box_seg, scene_lane)
     box_xy, box_heading = frenet_to_world(road, box_seg, box_s, box_d)
     car = dynamics.sample_traffic_spec(k_car, (nb,))
     box_length = jnp.where(is_broken_car, car.length, BARRIER_LENGTH)
     box_width = jnp.where(is_broken_car, car.width, BARRIER_WIDTH)
-    tri_seg, tri_s = block_to_segment(road, blocks, jnp.maximum(scene_s_block - TRIANGLE_BEHIND, 0.0))
-    tri_d = _lane_centre(road, tri_seg, scene_lane)
+    tri_seg, tri_s, tri_d = _behind(road, box_seg, box_s, box_d, TRIANGLE_BEHIND)
     tri_xy, _ = frenet_to_world(road, tri_seg, tri_s, tri_d)
 
     # Circles: a block's 12 slots hold its cones, or its triangle in the first slot.
@@ -130,7 +160,7 @@ def sample_accidents(key: jax.Array, road: RoadMap, config: EnvConfig, params: E
         box_width=box_width,
         box_valid=is_broken_car | is_barrier,
         box_is_vehicle=is_broken_car,
-        box_seg=box_seg,
+        box_seg=box_seg.astype(jnp.int32),
         box_s=box_s,
         box_d=box_d,
         circle_xy=circle_xy.reshape(nc, 2),
@@ -144,69 +174,83 @@ def sample_accidents(key: jax.Array, road: RoadMap, config: EnvConfig, params: E
     return objects, accident_lane.astype(jnp.int32)
 
 
-def _near_static_object(road: RoadMap, objects: StaticObjects, slot_block, slot_lane, slot_s):
-    """Slots (any shape) whose car could touch a static object (bounding-circle test)."""
-    seg, s = block_to_segment(road, slot_block, slot_s)
-    xy, _ = frenet_to_world(road, seg, s, _lane_centre(road, seg, slot_lane))
-    xy = xy.reshape(-1, 2)
+def _near_static_object(objects: StaticObjects, xy: jax.Array) -> jax.Array:
+    """Whether a car centred at each point ``xy`` (..., 2) could touch a static object
+    (bounding-circle test)."""
+    flat = xy.reshape(-1, 2)
     box_reach = 0.5 * jnp.hypot(objects.box_length, objects.box_width)
     obj_xy = jnp.concatenate([objects.box_xy, objects.circle_xy])
     obj_reach = jnp.concatenate([box_reach, objects.circle_radius]) + CAR_REACH
     obj_valid = jnp.concatenate([objects.box_valid, objects.circle_valid])
-    dist2 = jnp.sum((xy[:, None, :] - obj_xy[None, :, :]) ** 2, -1)
+    dist2 = jnp.sum((flat[:, None, :] - obj_xy[None, :, :]) ** 2, -1)
     near = jnp.any(obj_valid[None, :] & (dist2 < obj_reach[None, :] ** 2), axis=1)
-    return near.reshape(slot_block.shape)
+    return near.reshape(xy.shape[:-1])
 
 
 def sample_traffic(key: jax.Array, road: RoadMap, config: EnvConfig, params: EnvParams,
                    accident_lane: jax.Array, objects: StaticObjects) -> TrafficState:
-    """Parked traffic for one map in 10 m slots, none on an accident lane, none overlapping a car
-    or a static object."""
+    """Parked traffic for one map in 10 m slots on the spawn roads (``road.spawnable``), none on
+    an accident lane of its block, none overlapping a car or a static object."""
     nb, nl, K = config.num_blocks, config.num_lanes, config.max_traffic
-    k_pick, k_choose, k_spec = jax.random.split(key, 3)
+    S, M = road.num_segments, slots_per_segment(config)
+    R = max_spawn_rows(S, nb)
+    k_pick, k_choose, k_spec, k_seed = jax.random.split(key, 4)
+    spawn_road = road.spawnable & road.valid & (road.block >= 1)
+    # The (at most R, checked when the map bank is built) spawn roads, in row order.
+    ids = jnp.arange(S)
+    _, rows = jax.lax.top_k(jnp.where(spawn_road, -ids, -S - ids), R)
+    # Slot grid (spawn road, lane, k): centres 5, 15, 25, ... m along each spawn road
+    # (reference line), 5 m clear of its end.
+    slot_seg = jnp.broadcast_to(rows[:, None, None], (R, nl, M))
+    slot_lane = jnp.broadcast_to(jnp.arange(nl)[None, :, None], (R, nl, M))
+    slot_s = jnp.broadcast_to(SPAWN_GAP * (jnp.arange(M) + 0.5)[None, None, :], (R, nl, M))
+    seg_block = jnp.where(road.valid & (road.block >= 1), road.block, 0)
+    slot_block = seg_block[slot_seg]
+    block_lane = accident_lane[jnp.maximum(slot_block - 1, 0)]
+    slot_ok = (spawn_road[slot_seg] & (slot_block >= 1) & (slot_lane < road.num_lanes[slot_seg])
+               & (slot_lane != block_lane)
+               & (slot_s <= road.length[slot_seg] - 0.5 * SPAWN_GAP))
+    slot_d = _lane_centre(road, slot_seg, slot_lane)
+    slot_xy, slot_heading = frenet_to_world(road, slot_seg, slot_s, slot_d)
+    slot_ok = slot_ok & ~_near_static_object(objects, slot_xy)
+    # MetaDrive counts the length of every lane of the block's spawn roads, accident lanes
+    # included (they only lose their slots): on an arc lane j is (1 + kappa (j + 1/2) w) times
+    # the reference line.
+    n = road.num_lanes.astype(jnp.float32)
+    seg_lane_len = road.length * (n + road.curvature * road.lane_width * n * n / 2.0)
+    seg_lane_len = jnp.where(road.valid & road.spawnable, seg_lane_len, 0.0)
     blocks = jnp.arange(1, nb + 1)
-    block_len = road.block_length[blocks]
-    # Slot grid (block, lane, k): centres at 5, 15, 25, ... m into the block, 5 m clear of its end.
-    slot_s = SPAWN_GAP * (jnp.arange(SLOTS_PER_LANE) + 0.5)
-    slot_block = jnp.broadcast_to(blocks[:, None, None], (nb, nl, SLOTS_PER_LANE))
-    slot_lane = jnp.broadcast_to(jnp.arange(nl)[None, :, None], (nb, nl, SLOTS_PER_LANE))
-    slot_sb = jnp.broadcast_to(slot_s[None, None, :], (nb, nl, SLOTS_PER_LANE))
-    block_ok = road.block_kind[blocks] >= 0
-    lane_ok = (slot_lane != accident_lane[:, None, None]) & block_ok[:, None, None]
-    slot_ok = lane_ok & (slot_sb <= block_len[:, None, None] - 0.5 * SPAWN_GAP)
-    slot_ok = slot_ok & ~_near_static_object(road, objects, slot_block, slot_lane, slot_sb)
-    # MetaDrive counts the length of every lane of the block, accident lanes included (they only
-    # lose their slots): on an arc lane j is (1 + kappa * (j + 1/2) * w) times the reference.
-    seg_lane_len = road.length * (nl + road.curvature * road.lane_width * nl * nl / 2.0)
-    seg_lane_len = jnp.where(road.valid, seg_lane_len, 0.0)
-    lane_len = jnp.sum(jnp.where(road.block[None, :] == blocks[:, None], seg_lane_len[None, :], 0.0), 1)
+    lane_len = jnp.sum(jnp.where(seg_block[None, :] == blocks[:, None], seg_lane_len[None, :], 0.0), 1)
     wanted = jnp.floor(jnp.floor(lane_len / SPAWN_GAP) * params.traffic_density)
-    # Random slots within each block: order the block's slots by a random key, free ones first.
-    u = jax.random.uniform(k_pick, slot_ok.shape)
-    order_key = jnp.where(slot_ok, u, 2.0 + u).reshape(nb, -1)
-    rank = jnp.argsort(jnp.argsort(order_key, axis=1), axis=1).reshape(slot_ok.shape)
-    chosen = slot_ok & (rank < wanted[:, None, None])
+    # Random free slots within each block: the ``wanted`` highest of random scores among the
+    # block's free slots (a top-k per block, no full sort).
+    group = jnp.where(slot_block >= 1, slot_block, 0).reshape(-1)
+    u = jax.random.uniform(k_pick, group.shape)
+    scores = jnp.where((group[None, :] == blocks[:, None]) & slot_ok.reshape(-1)[None, :],
+                       u[None, :], -1.0)  # (NB, slots)
+    block_score, block_pick = jax.lax.top_k(scores, K)  # (NB, K), best first
+    chosen = (block_score >= 0.0) & (jnp.arange(K)[None, :] < wanted[:, None])
     # More chosen slots than K: keep a random K of them.
-    score = jnp.where(chosen, jax.random.uniform(k_choose, chosen.shape), -1.0).reshape(-1)
-    top_score, top_idx = jax.lax.top_k(score, K)
+    score = jnp.where(chosen.reshape(-1), jax.random.uniform(k_choose, (nb * K,)), -1.0)
+    top_score, top_pick = jax.lax.top_k(score, K)
     valid = top_score >= 0.0
-    car_block = slot_block.reshape(-1)[top_idx]
+    top_idx = block_pick.reshape(-1)[top_pick]
+    seg = slot_seg.reshape(-1)[top_idx].astype(jnp.int32)
     car_lane = slot_lane.reshape(-1)[top_idx]
-    seg, s = block_to_segment(road, car_block, slot_sb.reshape(-1)[top_idx])
-    d = _lane_centre(road, seg, car_lane)
-    xy, heading = frenet_to_world(road, seg, s, d)
     spec = dynamics.sample_traffic_spec(k_spec, (K,))
     return TrafficState(
         seg=seg,
-        s=s,
-        d=d,
+        s=slot_s.reshape(-1)[top_idx],
+        d=slot_d.reshape(-1)[top_idx],
         target_lane=car_lane.astype(jnp.int32),
         speed=jnp.zeros(K),
-        heading=heading,
-        xy=xy,
+        heading=slot_heading.reshape(-1)[top_idx],
+        xy=slot_xy.reshape(-1, 2)[top_idx],
         spec=spec,
-        block=car_block.astype(jnp.int32),
+        block=slot_block.reshape(-1)[top_idx].astype(jnp.int32),
         active=jnp.zeros(K, bool),
         valid=valid,
         lane_change_phase=jnp.zeros(K, jnp.int32),
+        route_seed=jax.random.bits(k_seed, (K,), jnp.uint32),
+        segs_done=jnp.zeros(K, jnp.int32),
     )

@@ -1,4 +1,5 @@
-"""IDM traffic that follows lanes and overtakes, after MetaDrive's ``IDMPolicy``.
+"""IDM traffic that follows lanes through junctions, merges and overtakes, after MetaDrive's
+``IDMPolicy``.
 
 Longitudinal control is MetaDrive's IDM as its source has it, mixed units included (speeds in
 km/h, distances in metres)::
@@ -7,28 +8,50 @@ km/h, distances in metres)::
     d_star = 10 + 1.5 * v + v * dv / (2 * sqrt(5))
 
 with ``v`` the car's speed and ``dv = v - v_front`` in km/h, ``d`` the centre distance (m) to the
-nearest obstacle ahead within 30 m (cars, the ego, cones, barriers, broken-down cars) and
-``v0 = traffic_speed_kmh``. ``acc`` clipped to [-1, 1] is the throttle/brake action, fed to the
-same longitudinal vehicle model as the ego.
+nearest obstacle ahead within 30 m (cars, the ego, cones, barriers, broken-down cars, the end of
+a lane that stops, a car it yields to at a junction) and ``v0 = traffic_speed_kmh`` (5 km/h,
+MetaDrive's creep speed, while a forced merge waits for a gap). ``acc`` clipped to [-1, 1] is
+the throttle/brake action, fed to the same longitudinal vehicle model as the ego.
 
-Lane changes: every 50 steps a car whose leader is in the way may move to an adjacent lane whose
-leader is more than 10 km/h faster (100 km/h when the lane is empty ahead) and whose front and rear
-gaps both exceed 15 m, the left lane first. The lateral move is a first-order approach to the
-target lane centre (time constant 1 s, at most 1.5 m/s and 0.25 m per metre driven sideways,
-heading at most 0.25 rad off the lane's). A car changing lanes occupies both lanes for the others;
-leftward changes start on even steps and rightward ones on odd steps, so two cars never merge
-into the same gap at once.
+Lanes and routes. Every step each car plans its lane ``PLAN_AHEAD`` segments ahead through the
+road table (``road.lane_successors``), picking a random exit wherever a lane continues into more
+than one segment. The pick at the car's n-th segment is a hash of ``(route_seed, n)``, so the plan
+never changes as the car advances and no random key is drawn. The car follows the plan and leaves
+the map where its lane has no successor segment at all. Obstacles are found along the plan (and
+the segment behind, for rear gaps), at their lane-metre distance along the car's lane.
+
+Lane changes (on roads with broken lane lines only): every 50 steps a car whose leader is in the
+way may move to an adjacent lane whose leader is more than 10 km/h faster (100 km/h when the lane
+is empty ahead) and whose front and rear gaps both exceed 15 m, the left lane first. A car whose
+lane stops at the end of its segment (an in-ramp's acceleration lane) must merge into the
+neighbouring lane that continues (MetaDrive's forced lane change): it moves when the rear gap
+there exceeds 15 m and the front gap 5 m, and creeps at 5 km/h until then. The lateral move is a
+first-order approach to the target lane centre (time constant 1 s, at most 1.5 m/s and 0.25 m per
+metre driven sideways, heading at most 0.25 rad off the lane's). A car changing lanes occupies
+both lanes for the others; leftward changes start on even steps and rightward ones on odd steps,
+so two cars never merge into the same gap at once.
+
+Junctions (``junctions=True``, maps with intersections or roundabouts). Paths that cross or merge
+are found geometrically: each car's centre path is sampled every ``CONFLICT_SPACING`` metres from
+its position to ``CONFLICT_HORIZON`` ahead; two cars that do not follow each other in one lane
+conflict where a sample of one comes within ``CONFLICT_RADIUS`` of a sample of the other (or of
+the ego's position). The car farther from the conflict yields (ties: the higher slot index),
+treating the conflict point as a stopped obstacle; the nearer car goes first.
 
 Deviation from MetaDrive: traffic cars are lane followers in Frenet coordinates, not PID-steered
-bicycle models, and cars are never removed except when they drive past the end of the map.
+bicycle models; junction right of way is "nearest to the conflict goes first", not MetaDrive's
+physics-level contacts; cars are removed only when they drive past an end of the map.
 """
 from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+from flax import struct
 
 from envs.safedrive import dynamics
-from envs.safedrive.road import RoadMap, frenet_to_world
+from envs.safedrive.geometry import boxes_overlap
+from envs.safedrive.road import (LINE_BROKEN, SEG_CONNECTOR, SEG_ROUNDABOUT, RoadMap,
+                                 frenet_to_world, lane_predecessors, lane_successors)
 from envs.safedrive.types import StaticObjects, TrafficState
 
 LOOK_AHEAD = 30.0
@@ -38,67 +61,180 @@ IDM_DELTA = 10.0
 ACC_FACTOR = 1.0
 DEACC_FACTOR = -5.0
 MAX_SPEED_KMH = 100.0
+CREEP_SPEED_KMH = 5.0
 LANE_CHANGE_FREQ = 50
 LANE_CHANGE_SPEED_GAIN_KMH = 10.0
 SAFE_LANE_CHANGE_DISTANCE = 15.0
+FORCED_MERGE_FRONT_GAP = 5.0
 LATERAL_TIME_CONSTANT = 1.0
 MAX_LATERAL_SPEED = 1.5
 LATERAL_SPEED_PER_SPEED = 0.25  # a car moves sideways at most 0.25 m per metre driven
 MAX_YAW_OFFSET = 0.25  # radians between a car's heading and its lane's
 LATERAL_MARGIN = 0.3
+#: Segments past the current one a car plans (and looks) through: enough to see 30 m ahead past
+#: the shortest rows (a 3.5 m merge taper, 6.7 m ramp bends).
+PLAN_AHEAD = 3
+#: Junction conflicts: path samples every 3.75 m up to 15 m ahead; two samples closer than 3.2 m
+#: (more than the largest gap, 3.75 / sqrt 2, between samples of two crossing paths, less than
+#: one lane width).
+CONFLICT_SPACING = 3.75
+CONFLICT_HORIZON = 15.0
+JUNCTION_CARS = 10  # cars (nearest to a junction) that take part in the conflict check
+CONFLICT_RADIUS = 3.2
+BLOCKING_MARGIN = 0.3  # metres of clearance a car keeps from a car standing in its path
 
 
-def route_coordinate(road: RoadMap, seg: jax.Array, s: jax.Array) -> jax.Array:
-    """Distance along the route (reference line) of a point at ``s`` on ``seg``, metres."""
-    pos = road.seg_route_pos[seg]
-    return jnp.where(pos >= 0, road.route_s0[jnp.maximum(pos, 0)], -1e6) + s
+@struct.dataclass
+class LanePlan:
+    """Every car's lane through the road table (K cars, H = PLAN_AHEAD + 2 hops).
+
+    Hop 0 is the segment behind the car, hop 1 the current one, hops 2.. the planned ones.
+    Attributes:
+      seg: (K, H) int32 segment of each hop (-1: none).
+      shift: (K, H) int32 lane index in the hop minus the lane index in the current segment.
+      start: (K, H) position of the hop's start along the car's lane, metres from the start of
+        the current segment (lane metres: an arc's length at the lane's offset).
+      scale: (K, H) lane metres per reference-line metre in each hop (1 + curvature * d).
+      stop: (K,) position along the lane where it ends short of the map's end (a merge lane's
+        end), +inf where it does not.
+    """
+
+    seg: jax.Array
+    shift: jax.Array
+    start: jax.Array
+    scale: jax.Array
+    stop: jax.Array
 
 
-def _obstacles(traffic: TrafficState, objects: StaticObjects, road: RoadMap, ego_seg, ego_s,
-               ego_d, ego_speed, ego_length, ego_width):
-    """Everything a car may follow, as flat arrays (N,) with N = K + 2 * NB + 1: route s (m),
+def _mix(x: jax.Array) -> jax.Array:
+    """A 32-bit integer hash (murmur3's finaliser) of uint32 ``x``."""
+    x = x ^ (x >> 16)
+    x = x * jnp.uint32(0x85EBCA6B)
+    x = x ^ (x >> 13)
+    x = x * jnp.uint32(0xC2B2AE35)
+    return x ^ (x >> 16)
+
+
+def _pick(ok: jax.Array, draw: jax.Array) -> jax.Array:
+    """One-hot (K, M) of the ``draw % count``-th True entry of each row of ``ok`` (K, M)."""
+    count = jnp.sum(ok, axis=-1)
+    nth = (draw % jnp.maximum(count, 1).astype(jnp.uint32)).astype(jnp.int32)
+    rank = jnp.cumsum(ok, axis=-1) - 1
+    return ok & (rank == nth[..., None])
+
+
+def _select(onehot: jax.Array, values: jax.Array, empty) -> jax.Array:
+    """``values`` where the one-hot rows ``onehot`` (..., M) point, ``empty`` for an all-False
+    row (sums over the small last axis: cheaper on CPU than argmax and a gather)."""
+    picked = jnp.sum(jnp.where(onehot, values, 0), axis=-1)
+    return jnp.where(jnp.any(onehot, axis=-1), picked, empty)
+
+
+def plan_lanes(road: RoadMap, seg: jax.Array, lane: jax.Array, route_seed: jax.Array,
+               segs_done: jax.Array) -> LanePlan:
+    """Each car's planned lane from its current segment ``seg`` and lane ``lane`` (K,).
+
+    The exit taken out of the car's n-th segment is ``_mix(route_seed + n * golden)`` among the
+    segments its lane continues into, so it is the same at every step."""
+    pred_segs, pred_lanes = lane_predecessors(road, seg, lane)
+    segs = [pred_segs[:, 0], seg]
+    lanes = [pred_lanes[:, 0], lane]
+    stop_hop = jnp.full(seg.shape, -1, jnp.int32)
+    cur_seg, cur_lane = seg, lane
+    for h in range(PLAN_AHEAD):
+        alive = cur_seg >= 0
+        nxt_segs, nxt_lanes = lane_successors(road, jnp.maximum(cur_seg, 0), cur_lane)
+        ok = (nxt_segs >= 0) & alive[:, None]
+        n = (segs_done + h).astype(jnp.uint32)
+        draw = _mix(route_seed ^ (n * jnp.uint32(0x9E3779B9)))
+        onehot = _pick(ok, draw)
+        has = jnp.any(ok, axis=-1)
+        # The lane stops here although the road goes on: a lane end, not the map's end.
+        road_goes_on = jnp.any(road.successors[jnp.maximum(cur_seg, 0)] >= 0, axis=-1)
+        stop_hop = jnp.where((stop_hop < 0) & alive & ~has & road_goes_on, h + 1, stop_hop)
+        cur_seg = _select(onehot, nxt_segs, -1)
+        cur_lane = _select(onehot, nxt_lanes, -1)
+        segs.append(cur_seg)
+        lanes.append(cur_lane)
+    seg_h = jnp.stack(segs, axis=1).astype(jnp.int32)
+    lane_h = jnp.stack(lanes, axis=1)
+    safe = jnp.maximum(seg_h, 0)
+    lane_d = (lane_h + 0.5) * road.lane_width[safe]
+    scale = jnp.where(seg_h >= 0, 1.0 + road.curvature[safe] * lane_d, 1.0)
+    span = jnp.where(seg_h >= 0, road.length[safe] * scale, 0.0)
+    ahead_starts = jnp.cumsum(span[:, 1:], axis=1) - span[:, 1:]  # hops 1.. start at 0, L1, ..
+    start = jnp.concatenate([-span[:, :1], ahead_starts], axis=1)
+    hop_end = start + span
+    stop = _select(jnp.arange(seg_h.shape[1])[None, :] == stop_hop[:, None], hop_end, jnp.inf)
+    shift = jnp.where(seg_h >= 0, lane_h - lane[:, None], 0).astype(jnp.int32)
+    return LanePlan(seg=seg_h, shift=shift, start=start, scale=scale, stop=stop)
+
+
+def _obstacles(traffic: TrafficState, objects: StaticObjects, ego_seg, ego_s, ego_d, ego_speed,
+               ego_width):
+    """Everything a car may follow, as flat arrays (N,) with N = K + 2 * NB + 1: segment, s (m),
     lateral centre d (m), lateral half width (m), speed (m/s), valid.
 
     Rows: the K cars, the NB broken-down cars / barriers, the NB cone or triangle scenes (each
-    scene as one obstacle at its nearest cone, spanning the cones' lateral extent), the ego.
+    scene as one obstacle at its first cone, spanning the cones' lateral extent: a scene's cones
+    all stand on one segment), the ego.
     """
     nb = objects.box_s.shape[0]
-    t_rs = route_coordinate(road, traffic.seg, traffic.s)
-    b_rs = route_coordinate(road, objects.box_seg, objects.box_s)
-    c_rs = route_coordinate(road, objects.circle_seg, objects.circle_s).reshape(nb, -1)
     c_valid = objects.circle_valid.reshape(nb, -1)
+    c_s = objects.circle_s.reshape(nb, -1)
     c_d = objects.circle_d.reshape(nb, -1)
     c_r = objects.circle_radius.reshape(nb, -1)
-    scene_rs = jnp.min(jnp.where(c_valid, c_rs, jnp.inf), axis=1)
+    scene_seg = objects.circle_seg.reshape(nb, -1)[:, 0]  # a scene's first slot is always used
+    scene_s = jnp.min(jnp.where(c_valid, c_s, jnp.inf), axis=1)
     scene_lo = jnp.min(jnp.where(c_valid, c_d - c_r, jnp.inf), axis=1)
     scene_hi = jnp.max(jnp.where(c_valid, c_d + c_r, -jnp.inf), axis=1)
     scene_valid = jnp.any(c_valid, axis=1)
     scene_d = jnp.where(scene_valid, 0.5 * (scene_lo + scene_hi), 0.0)
     scene_hw = jnp.where(scene_valid, 0.5 * (scene_hi - scene_lo), 0.0)
-    e_rs = route_coordinate(road, ego_seg, ego_s)
 
-    def cat(*xs):
-        return jnp.concatenate([jnp.atleast_1d(x).astype(jnp.float32) for x in xs])
+    def cat(*xs, dtype=jnp.float32):
+        return jnp.concatenate([jnp.atleast_1d(x).astype(dtype) for x in xs])
 
-    rs = cat(t_rs, b_rs, jnp.where(scene_valid, scene_rs, 0.0), e_rs)
+    seg = cat(traffic.seg, objects.box_seg, jnp.where(scene_valid, scene_seg, -1), ego_seg,
+              dtype=jnp.int32)
+    s = cat(traffic.s, objects.box_s, jnp.where(scene_valid, scene_s, 0.0), ego_s)
     d = cat(traffic.d, objects.box_d, scene_d, ego_d)
     half_wid = cat(0.5 * traffic.spec.width, 0.5 * objects.box_width, scene_hw, 0.5 * ego_width)
     speed = cat(traffic.speed, jnp.zeros(nb), jnp.zeros(nb), ego_speed)
     valid = jnp.concatenate([traffic.valid, objects.box_valid, scene_valid, jnp.ones(1, bool)])
-    return rs, d, half_wid, speed, valid
+    return seg, s, d, half_wid, speed, valid
+
+
+def _along_plan(plan: LanePlan, own_pos, lane_width, obs_seg, obs_s, obs_d):
+    """Where each obstacle lies along each car's planned lane.
+
+    Returns (K, N): ``found`` (the obstacle's segment is a hop of the plan), ``ahead`` (lane
+    metres from the car's centre, negative behind) and ``lateral`` (its ``d`` in the car's
+    current segment frame)."""
+    match = (obs_seg[None, None, :] == plan.seg[:, :, None]) & (plan.seg[:, :, None] >= 0)
+    pos = jnp.where(match, plan.start[:, :, None] + obs_s[None, None, :] * plan.scale[:, :, None],
+                    jnp.inf)
+    # A segment is one hop of a plan (two only on a loop, where the nearer hop counts).
+    at = jnp.min(pos, axis=1)
+    found = jnp.isfinite(at)
+    on_hop = match & (pos == at[:, None, :])
+    shift = jnp.sum(jnp.where(on_hop, plan.shift[:, :, None], 0), axis=1)
+    ahead = jnp.where(found, at - own_pos[:, None], jnp.inf)
+    lateral = obs_d[None, :] - shift * lane_width[:, None]
+    return found, ahead, lateral
 
 
 def _band_overlap(d, half_wid, lo, hi, margin):
-    """(K, N) whether obstacle extents [d - hw, d + hw] meet the bands [lo, hi] (K,)."""
-    return (d[None, :] + half_wid[None, :] > lo[:, None] - margin) & (
-        d[None, :] - half_wid[None, :] < hi[:, None] + margin)
+    """(K, N) whether obstacle extents [d - hw, d + hw] (K, N) meet the bands [lo, hi] (K,)."""
+    return (d + half_wid > lo[:, None] - margin) & (d - half_wid < hi[:, None] + margin)
 
 
 def _nearest(dist, speed):
-    """Row-wise minimum of ``dist`` (K, N) and the ``speed`` (N,) of the argmin (inf if none)."""
-    j = jnp.argmin(dist, axis=1)
-    best = jnp.take_along_axis(dist, j[:, None], axis=1)[:, 0]
-    return best, jnp.where(jnp.isfinite(best), speed[j], jnp.inf)
+    """Row-wise minimum of ``dist`` (K, N) and the ``speed`` (N,) at it (inf if none; the
+    slowest of tied obstacles). Two min-reductions: cheaper on CPU than an argmin."""
+    best = jnp.min(dist, axis=1)
+    at_best = (dist == best[:, None]) & jnp.isfinite(best)[:, None]
+    return best, jnp.min(jnp.where(at_best, speed[None, :], jnp.inf), axis=1)
 
 
 def idm_acceleration(speed_kmh, front_dist, front_speed_kmh, target_kmh):
@@ -112,67 +248,202 @@ def idm_acceleration(speed_kmh, front_dist, front_speed_kmh, target_kmh):
     return acc - jnp.where(has_front, ACC_FACTOR * (d_star / safe_dist) ** 2, 0.0)
 
 
+def path_samples(road: RoadMap, plan: LanePlan, own_pos, d, lane_width, distances):
+    """World points (K, M, 2) and lane headings (K, M) of each car's path ``distances`` (M,)
+    metres ahead along its plan, at the car's lateral offset carried through the lane shifts
+    (clamped at the plan's last segment's end)."""
+    target = own_pos[:, None] + distances[None, :]  # (K, M)
+    usable = plan.seg[:, 1:] >= 0  # hops from the current one
+    starts = plan.start[:, 1:]
+    begun = usable[:, None, :] & (starts[:, None, :] <= target[:, :, None])
+    hop = jnp.maximum(jnp.sum(begun, axis=-1) - 1, 0) + 1  # (K, M) index into plan hops
+    onehot = hop[:, :, None] == jnp.arange(plan.seg.shape[1])[None, None, :]  # (K, M, H)
+
+    def at_hop(x):
+        return _select(onehot, x[:, None, :], 0)
+
+    seg = at_hop(plan.seg)
+    s = (target - at_hop(plan.start)) / at_hop(plan.scale)
+    s = jnp.clip(s, 0.0, road.length[seg])
+    lateral = d[:, None] + at_hop(plan.shift) * lane_width[:, None]
+    return frenet_to_world(road, seg, s, lateral)
+
+
+def junction_yield(road: RoadMap, plan: LanePlan, own_pos, d, lane_width, xy, heading,
+                   half_length, half_width, same_lane, active, valid, ego_xy, ego_on_lane):
+    """Distance (K,) to the point where each car must stop for a car (or the ego) crossing or
+    merging into its path; +inf where it need not.
+
+    Only the ``JUNCTION_CARS`` cars nearest to a junction segment (an intersection connector or
+    a roundabout bend) take part. Each one's path is sampled every ``CONFLICT_SPACING`` metres
+    from its position; cars i and j conflict where a sample of one lies within
+    ``CONFLICT_RADIUS`` of a sample of the other. Pairs where one follows the other in its lane
+    (``same_lane`` (K, K): car i follows car j) are left to the lane logic; so is the ego where
+    a car follows it (``ego_on_lane`` (K,)). The test is symmetric, so of two conflicting cars
+    exactly one yields: the one farther along its path from the conflict (ties: the higher slot
+    index), stopping its front a conflict radius short of it. A car whose body stands in
+    another's path blocks it whatever the order (it stopped late, or waits for a third car); of
+    two cars blocking each other the lower index goes.
+    """
+    K = plan.seg.shape[0]
+    J = min(JUNCTION_CARS, K)
+    kind = road.seg_kind[jnp.maximum(plan.seg[:, 1:], 0)]
+    junction_hop = ((kind == SEG_CONNECTOR) | (kind == SEG_ROUNDABOUT)) & (plan.seg[:, 1:] >= 0)
+    to_junction = jnp.min(jnp.where(junction_hop, jnp.maximum(plan.start[:, 1:] - own_pos[:, None],
+                                                              0.0), jnp.inf), axis=1)
+    near = valid[:K] & (to_junction < CONFLICT_HORIZON + CONFLICT_SPACING)
+    _, sel = jax.lax.top_k(jnp.where(near, -to_junction, -jnp.inf), J)  # (J,) car slots
+    near_sel = near[sel]
+
+    def pick(x):
+        return x[sel]
+
+    sub = LanePlan(seg=pick(plan.seg), shift=pick(plan.shift), start=pick(plan.start),
+                   scale=pick(plan.scale), stop=pick(plan.stop))
+    distances = jnp.arange(0.0, CONFLICT_HORIZON + 1e-3, CONFLICT_SPACING)
+    pts, path_heading = path_samples(road, sub, pick(own_pos), pick(d), pick(lane_width),
+                                     distances)  # (J, M, 2), (J, M)
+    pts = pts.at[:, 0].set(pick(xy))  # the present sample where the car is, off its target lane
+    diff = pts[:, :, None, None, :] - pts[None, None, :, :, :]  # (J, M, J, M, 2)
+    close = jnp.sum(diff * diff, -1) < CONFLICT_RADIUS**2
+    mine = jnp.min(jnp.where(close, distances[None, :, None, None], jnp.inf), axis=(1, 3))
+    theirs = mine.T  # the same test seen from the other car
+    rank = jnp.arange(J)
+    lane_pair = same_lane[sel][:, sel]
+    pair = ~lane_pair & ~lane_pair.T & (rank[:, None] != rank[None, :])
+    pair = pair & near_sel[:, None] & near_sel[None, :]
+    lower = sel[None, :] < sel[:, None]  # (i, j): j has the lower slot index
+    they_go_first = (theirs < mine) | ((theirs == mine) & lower)
+    conflict = pair & jnp.isfinite(mine) & they_go_first
+    # Car i's body (grown by the margin) at each sample ahead against car j's body now.
+    grow = 2.0 * BLOCKING_MARGIN
+    touching = boxes_overlap(pts[:, 1:, None, :], path_heading[:, 1:, None],
+                             2.0 * pick(half_length)[:, None, None] + grow,
+                             2.0 * pick(half_width)[:, None, None] + grow,
+                             pick(xy)[None, None], pick(heading)[None, None],
+                             2.0 * pick(half_length)[None, None],
+                             2.0 * pick(half_width)[None, None])  # (J, M-1, J)
+    block_at = jnp.min(jnp.where(touching, distances[None, 1:, None], jnp.inf), axis=1)
+    in_my_way = jnp.isfinite(block_at)
+    blocked = pair & in_my_way & ~(in_my_way.T & ~lower)
+    wait_at = jnp.minimum(jnp.min(jnp.where(conflict, mine, jnp.inf), axis=1),
+                          jnp.min(jnp.where(blocked, block_at, jnp.inf), axis=1))
+    # The ego always has the right of way (its path is unknown: its present position only).
+    ego_close = jnp.sum((pts - ego_xy) ** 2, -1) < CONFLICT_RADIUS**2  # (J, M)
+    ego_first = jnp.min(jnp.where(ego_close, distances[None, :], jnp.inf), axis=1)
+    wait_at = jnp.minimum(wait_at, jnp.where(pick(ego_on_lane) | ~near_sel, jnp.inf, ego_first))
+    stop_at = jnp.where(jnp.isfinite(wait_at),
+                        jnp.maximum(wait_at - CONFLICT_RADIUS - pick(half_length), 0.1), jnp.inf)
+    out = jnp.min(jnp.where(sel[None, :] == jnp.arange(K)[:, None], stop_at[None, :], jnp.inf),
+                  axis=1)  # back to slots (a one-hot min: cheaper on CPU than a scatter)
+    return jnp.where(active, out, jnp.inf)
+
+
 def step_traffic(traffic: TrafficState, objects: StaticObjects, road: RoadMap, ego_route_pos,
-                 ego_seg, ego_s, ego_d, ego_speed, ego_length, ego_width, target_kmh,
-                 dyn_params, step) -> TrafficState:
-    """Advance every traffic car by one control step (``step``: the env's step counter)."""
+                 ego_seg, ego_s, ego_d, ego_xy, ego_speed, ego_width, target_kmh, dyn_params,
+                 step, junctions: bool = False) -> TrafficState:
+    """Advance every traffic car by one control step (``step``: the env's step counter).
+
+    ``junctions`` (static) turns on the geometric conflict check of crossing and merging paths,
+    needed on maps with intersections and roundabouts only."""
     K = traffic.seg.shape[0]
     # Trigger: a block's cars start once the ego reaches the road leading into the block.
     trigger_seg = road.block_last_seg[jnp.maximum(traffic.block - 1, 0)]
     triggered = ego_route_pos >= road.seg_route_pos[trigger_seg]
     active = traffic.valid & (traffic.active | triggered)
 
-    rs, d, half_wid, speed, valid = _obstacles(
-        traffic, objects, road, ego_seg, ego_s, ego_d, ego_speed, ego_length, ego_width)
     w = road.lane_width[traffic.seg]
     n_lanes = road.num_lanes[traffic.seg]
     hw = 0.5 * traffic.spec.width
+    plan = plan_lanes(road, traffic.seg, traffic.target_lane, traffic.route_seed, traffic.segs_done)
+    own_pos = traffic.s * plan.scale[:, 1]
+
+    obs_seg, obs_s, obs_d, half_wid, speed, valid = _obstacles(
+        traffic, objects, ego_seg, ego_s, ego_d, ego_speed, ego_width)
     target_d = (traffic.target_lane + 0.5) * w
     # The lateral band a car occupies: its body, widened to its target lane while it changes.
     lo = jnp.minimum(traffic.d, target_d) - hw
     hi = jnp.maximum(traffic.d, target_d) + hw
     # A car changing lanes claims both lanes for the others too.
-    d = d.at[:K].set(0.5 * (lo + hi))
+    obs_d = obs_d.at[:K].set(0.5 * (lo + hi))
     half_wid = half_wid.at[:K].set(0.5 * (hi - lo))
-    n_obs = rs.shape[0]
-    usable = valid[None, :] & (jnp.arange(n_obs)[None, :] != jnp.arange(K)[:, None])
-    ahead = rs[None, :] - rs[:K, None]  # (K, N) centre distance along the route
+    found, ahead, lateral = _along_plan(plan, own_pos, w, obs_seg, obs_s, obs_d)
+    n_obs = obs_seg.shape[0]
+    usable = found & valid[None, :] & (jnp.arange(n_obs)[None, :] != jnp.arange(K)[:, None])
     in_front = usable & (ahead > 0.0) & (ahead <= LOOK_AHEAD)
     behind = usable & (ahead <= 0.0)
-    own = _band_overlap(d, half_wid, lo, hi, LATERAL_MARGIN)
+    own = _band_overlap(lateral, half_wid[None, :], lo, hi, LATERAL_MARGIN)
     front_dist, front_speed = _nearest(jnp.where(in_front & own, ahead, jnp.inf), speed)
+    # The end of a lane that stops (a merge lane) is a wall; so is a junction conflict.
+    stop_dist = plan.stop - own_pos
+    if junctions:
+        follows = in_front & own  # (K, N): the lane logic already makes car i follow obstacle j
+        same_lane = follows[:, :K]
+        ego_on_lane = follows[:, -1]  # the ego is the last obstacle
+        stop_dist = jnp.minimum(stop_dist, junction_yield(
+            road, plan, own_pos, target_d, w, traffic.xy, traffic.heading,
+            0.5 * traffic.spec.length, hw, same_lane, active, valid, ego_xy, ego_on_lane))
+    stop_dist = jnp.where(stop_dist <= LOOK_AHEAD, jnp.maximum(stop_dist, 0.1), jnp.inf)
+    wall = stop_dist < front_dist
+    front_dist = jnp.where(wall, stop_dist, front_dist)
+    front_speed = jnp.where(wall, 0.0, front_speed)
     speed_kmh = traffic.speed * 3.6
 
-    # Overtaking decision for cars settled in their lane.
+    # Lane changes, on roads whose lanes are separated by broken lines.
     lane = jnp.clip(jnp.floor(traffic.d / w), 0, n_lanes - 1).astype(jnp.int32)
     settled = jnp.abs(traffic.d - target_d) < 0.2
-    phase = traffic.lane_change_phase + 1
-    may_change = active & settled & (phase >= LANE_CHANGE_FREQ) & jnp.isfinite(front_dist)
+    may_change_here = active & settled & (road.inner_line[traffic.seg] == LINE_BROKEN)
+    road_goes_on = jnp.any(road.successors[traffic.seg] >= 0, axis=-1)
+
+    def lane_stops(candidate):
+        segs, _ = lane_successors(road, traffic.seg, candidate)
+        return road_goes_on & jnp.all(segs < 0, axis=-1)
 
     def lane_option(offset):
         cand = lane + offset
         exists = (cand >= 0) & (cand < n_lanes)
         c_d = (cand + 0.5) * w
-        band = _band_overlap(d, half_wid, c_d - hw, c_d + hw, 0.0)
+        band = _band_overlap(lateral, half_wid[None, :], c_d - hw, c_d + hw, 0.0)
         dist, spd = _nearest(jnp.where(in_front & band, ahead, jnp.inf), speed)
         rear = jnp.min(jnp.where(behind & band, -ahead, jnp.inf), axis=1)
+        return exists & ~lane_stops(jnp.clip(cand, 0, n_lanes - 1)), cand, dist, spd, rear
+
+    phase = traffic.lane_change_phase + 1
+    even_step = (step % 2) == 0
+    left_ok, left_lane, left_dist, left_spd, left_rear = lane_option(-1)
+    right_ok, right_lane, right_dist, right_spd, right_rear = lane_option(+1)
+
+    # Overtaking: every 50 steps, towards a faster lane with room.
+    wants = may_change_here & (phase >= LANE_CHANGE_FREQ) & jnp.isfinite(front_dist) & ~wall
+
+    def overtake(ok, dist, spd, rear):
         spd_kmh = jnp.where(jnp.isfinite(dist), spd * 3.6, MAX_SPEED_KMH)
         safe = (dist > SAFE_LANE_CHANGE_DISTANCE) & (rear > SAFE_LANE_CHANGE_DISTANCE)
-        gain = spd_kmh - front_speed * 3.6 > LANE_CHANGE_SPEED_GAIN_KMH
-        return exists & safe & gain, cand
+        return ok & safe & (spd_kmh - front_speed * 3.6 > LANE_CHANGE_SPEED_GAIN_KMH)
 
-    go_left, left_lane = lane_option(-1)
-    go_right, right_lane = lane_option(+1)
+    # Forced: the car's lane stops at the end of this segment; merge into a neighbour that goes on.
+    forced = may_change_here & lane_stops(traffic.target_lane)
+    merge_left = left_ok
+    merge_right = ~left_ok & right_ok
+
+    def merge_safe(dist, rear):
+        return (dist > FORCED_MERGE_FRONT_GAP) & (rear > SAFE_LANE_CHANGE_DISTANCE)
+
+    go_left = jnp.where(forced, merge_left & merge_safe(left_dist, left_rear),
+                        wants & overtake(left_ok, left_dist, left_spd, left_rear))
+    go_right = jnp.where(forced, merge_right & merge_safe(right_dist, right_rear),
+                         wants & ~go_left & overtake(right_ok, right_dist, right_spd, right_rear))
     # Leftward moves on even steps, rightward on odd ones: two cars never claim the lane between
     # them in the same step.
-    even_step = (step % 2) == 0
-    go_left = may_change & go_left & even_step
-    go_right = may_change & go_right & ~even_step
+    go_left = go_left & even_step
+    go_right = go_right & ~even_step & ~go_left
     target_lane = jnp.where(go_left, left_lane, jnp.where(go_right, right_lane, traffic.target_lane))
     phase = jnp.where(go_left | go_right, 0, jnp.minimum(phase, LANE_CHANGE_FREQ))
+    creeping = forced & ~(go_left | go_right)
 
     # Longitudinal: IDM -> throttle/brake -> the shared vehicle model.
-    acc = idm_acceleration(speed_kmh, front_dist, front_speed * 3.6, target_kmh)
+    target_speed = jnp.where(creeping, CREEP_SPEED_KMH, target_kmh)
+    acc = idm_acceleration(speed_kmh, front_dist, front_speed * 3.6, target_speed)
     throttle = jnp.clip(acc, -1.0, 1.0)
     accel = dynamics.longitudinal_accel(traffic.speed, throttle, traffic.spec, dyn_params)
     new_speed = jnp.maximum(traffic.speed + accel * dyn_params.dt, 0.0)
@@ -187,15 +458,30 @@ def step_traffic(traffic: TrafficState, objects: StaticObjects, road: RoadMap, e
     mean_speed = 0.5 * (traffic.speed + new_speed)
     kappa = road.curvature[traffic.seg]
     new_s = traffic.s + mean_speed * dyn_params.dt / (1.0 + kappa * traffic.d)
-    # Move onto the next segment past the end; leave the map past the last one.
-    past_end = new_s > road.length[traffic.seg]
-    succ = road.successors[traffic.seg, 0]
-    new_seg = jnp.where(past_end & (succ >= 0), succ, traffic.seg)
-    new_s = jnp.where(past_end & (succ >= 0), new_s - road.length[traffic.seg], new_s)
-    valid_now = traffic.valid & ~(past_end & (succ < 0))
+
+    # Past the end: onto the planned next segment, or off the map where the road ends; a lane
+    # that stops holds the car at its end.
+    length = road.length[traffic.seg]
+    past_end = new_s > length
+    nxt = plan.seg[:, 2]
+    moves_on = past_end & (nxt >= 0)
+    leaves = past_end & (nxt < 0) & ~road_goes_on
+    held = past_end & (nxt < 0) & road_goes_on
+    safe_nxt = jnp.maximum(nxt, 0)
+    shift = plan.shift[:, 2]
+    d_next = new_d + shift * w
+    overflow = (new_s - length) * (1.0 + kappa * traffic.d) / (1.0 + road.curvature[safe_nxt] * d_next)
+    new_seg = jnp.where(moves_on, nxt, traffic.seg)
+    new_s = jnp.where(moves_on, overflow, jnp.where(held, length, new_s))
+    new_d = jnp.where(moves_on, d_next, new_d)
+    target_lane = jnp.where(moves_on, target_lane + shift, target_lane)
+    new_speed = jnp.where(held, 0.0, new_speed)
+    segs_done = traffic.segs_done + moves_on.astype(jnp.int32)
+    valid_now = traffic.valid & ~leaves
     xy, road_heading = frenet_to_world(road, new_seg, new_s, new_d)
     heading = road_heading - jnp.clip(jnp.arctan2(d_rate, jnp.maximum(new_speed, 0.5)),
                                       -MAX_YAW_OFFSET, MAX_YAW_OFFSET)
+
     def keep(new, old):
         return jnp.where(active.reshape(active.shape + (1,) * (new.ndim - 1)), new, old)
 
@@ -203,11 +489,12 @@ def step_traffic(traffic: TrafficState, objects: StaticObjects, road: RoadMap, e
         seg=keep(new_seg, traffic.seg).astype(jnp.int32),
         s=keep(new_s, traffic.s),
         d=keep(new_d, traffic.d),
-        target_lane=target_lane.astype(jnp.int32),
+        target_lane=keep(target_lane, traffic.target_lane).astype(jnp.int32),
         speed=new_speed,
         heading=keep(heading, traffic.heading),
         xy=keep(xy, traffic.xy),
         active=active & valid_now,
         valid=valid_now,
         lane_change_phase=phase.astype(jnp.int32),
+        segs_done=keep(segs_done, traffic.segs_done).astype(jnp.int32),
     )

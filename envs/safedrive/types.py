@@ -15,6 +15,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
+from envs.safedrive import generator
 from envs.safedrive.road import RoadMap
 
 OBS_SIZE = 49
@@ -50,29 +51,52 @@ class EnvConfig:
       num_blocks: blocks after the first block (MetaDrive ``map=3``).
       num_lanes: lanes per road (3).
       lane_width: metres (3.5); fixed per bank, so static.
-      max_segments: road segment rows per map.
+      max_segments: road segment rows per map; ``None`` (default): the most any map of the
+        vocabulary can need (16 for ``straight_curve``, 68 for ``full`` with 3 blocks).
       max_traffic: traffic car slots per env; a density asking for more cars is capped here.
       num_lidar_rays: lidar rays (30).
       train_start_seed, num_train_maps: the training map bank (seeds ``[start, start+num)``).
       test_start_seed, num_test_maps: the unseen test bank; its range must not meet the training one.
+      block_vocabulary: ``"straight_curve"`` (Straight and Curve blocks, the default) or ``"full"``
+        (MetaDrive's V2 table: ramps, roundabouts, intersections too).
+      scenario: a named scenario family (``envs.safedrive.generator.SCENARIOS``: ``in_ramp``,
+        ``sharp_left``, ``roundabout``, ``intersection``) for both banks instead of random maps.
     """
 
     num_blocks: int = 3
     num_lanes: int = 3
     lane_width: float = 3.5
-    max_segments: int = 16
+    max_segments: int | None = None
     max_traffic: int = 24
     num_lidar_rays: int = 30
     train_start_seed: int = 1000
     num_train_maps: int = 20
     test_start_seed: int = 1100
     num_test_maps: int = 20
+    block_vocabulary: str = "straight_curve"
+    scenario: str | None = None
 
     def __post_init__(self):
         _check("num_blocks", self.num_blocks, 1, 12, integer=True)
         _check("num_lanes", self.num_lanes, 1, 6, integer=True)
         _check("lane_width", self.lane_width, 2.0, 6.0)
-        _check("max_segments", self.max_segments, 2 * self.num_blocks + 2, 256, integer=True)
+        if self.block_vocabulary not in generator.VOCABULARIES:
+            raise ValueError(f"block_vocabulary must be one of {sorted(generator.VOCABULARIES)}, "
+                             f"got {self.block_vocabulary!r}")
+        if self.scenario is not None:
+            if self.scenario not in generator.SCENARIOS:
+                raise ValueError(f"scenario must be one of {sorted(generator.SCENARIOS)} or None, "
+                                 f"got {self.scenario!r}")
+            blocks = len(generator.SCENARIOS[self.scenario][0])
+            if self.num_blocks != blocks:
+                raise ValueError(f"num_blocks must be {blocks} for scenario {self.scenario!r}, "
+                                 f"got {self.num_blocks}")
+        spec = self.map_spec(max_segments=None)
+        if self.max_segments is None:
+            object.__setattr__(self, "max_segments", spec.max_segments)
+        # The original generator retries until a map fits; the others need their worst case.
+        fewest = 2 * self.num_blocks + 2 if spec.is_original else spec.worst_case_segments
+        _check("max_segments", self.max_segments, fewest, 256, integer=True)
         _check("max_traffic", self.max_traffic, 1, 512, integer=True)
         _check("num_lidar_rays", self.num_lidar_rays, 1, 1024, integer=True)
         _check("train_start_seed", self.train_start_seed, 0, 2**31 - 1, integer=True)
@@ -87,6 +111,22 @@ class EnvConfig:
                 f"[{train.start}, {train.stop}) which overlap the test seeds "
                 f"[{test.start}, {test.stop}); the ranges must be disjoint"
             )
+
+    def map_spec(self, max_segments: int | None | str = "config"):
+        """The ``generator.MapSpec`` of this config's maps."""
+        rows = self.max_segments if max_segments == "config" else max_segments
+        if self.scenario is not None:
+            return generator.scenario_spec(self.scenario, self.num_lanes, self.lane_width, rows)
+        return generator.MapSpec(self.num_blocks, self.num_lanes, self.lane_width, rows,
+                                 block_vocabulary=self.block_vocabulary)
+
+    @property
+    def junctions(self) -> bool:
+        """Whether maps may hold intersections or roundabouts (traffic then checks crossing
+        paths)."""
+        if self.scenario is not None:
+            return self.scenario in ("roundabout", "intersection")
+        return self.block_vocabulary != "straight_curve"
 
     @property
     def num_circle_slots(self) -> int:
@@ -226,7 +266,9 @@ class TrafficState:
       heading: world heading (rad); xy: (K, 2) world position (m); spec: the cars'
       ``dynamics.VehicleSpec`` (size, acceleration, brakes); block: int32 spawn block; active: driving (False while
       parked before its block is triggered); valid: slot holds a car; lane_change_phase: int32
-      step counter for the periodic overtaking decision.
+      step counter for the periodic overtaking decision; route_seed: uint32 the car's own seed
+      for its random exits at junctions; segs_done: int32 segments the car has driven through
+      (with ``route_seed`` it fixes the exit chosen at each segment, see ``traffic.plan_lanes``).
     """
 
     seg: jax.Array
@@ -241,6 +283,8 @@ class TrafficState:
     active: jax.Array
     valid: jax.Array
     lane_change_phase: jax.Array
+    route_seed: jax.Array
+    segs_done: jax.Array
 
 
 @struct.dataclass
@@ -297,9 +341,13 @@ class Info:
 
 @struct.dataclass
 class State:
-    """Everything one env carries between steps."""
+    """Everything one env carries between steps.
 
-    road: RoadMap
+    The episode's map is ``params.maps`` at ``map_index``; the env never copies it into the
+    state (a scan would carry it at every step). ``road`` is ``None`` in the env's own states;
+    ``SafeDriveEnv.with_road(state, params)`` fills it in for tools that draw or inspect a map.
+    """
+
     ego: EgoState
     traffic: TrafficState
     objects: StaticObjects
@@ -307,3 +355,9 @@ class State:
     step: jax.Array
     map_index: jax.Array
     key: jax.Array
+    road: RoadMap | None = None
+
+
+def road_of(maps: RoadMap, map_index: jax.Array) -> RoadMap:
+    """The map(s) ``map_index`` (int, or an array for a batch) of a map bank ``maps``."""
+    return jax.tree_util.tree_map(lambda x: x[map_index], maps)

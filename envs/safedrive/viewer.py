@@ -412,6 +412,9 @@ def _box_corners(center, heading, length, width) -> np.ndarray:
 
 def _single_env(state):
     state = to_numpy(state)
+    if getattr(state, "road", None) is None:
+        raise ValueError("this state has no map: draw env.with_road(state, params), which fills "
+                         "in state.road from the params it was stepped with")
     if np.ndim(state.ego.kin.x) != 0:
         raise ValueError(
             f"render one env at a time: this state is batched with shape "
@@ -616,10 +619,10 @@ def render_frames(states, size=DEFAULT_SIZE, view: str = "ego", lidar=None, ever
     return frames
 
 
-def _default_policy(target_speed: float):
+def _default_policy(params, target_speed: float):
     from envs.safedrive.controllers import route_following_action
 
-    return lambda state, obs: route_following_action(state, target_speed)
+    return lambda state, obs: route_following_action(state, params, target_speed)
 
 
 def rollout(env, params, key, policy: Callable | None = None, steps: int = 150,
@@ -627,10 +630,11 @@ def rollout(env, params, key, policy: Callable | None = None, steps: int = 150,
     """Run one episode for ``steps`` steps with a jittable ``policy(state, obs) -> action``
     (default: the scripted ``route_following_action`` at ``target_speed`` m/s).
 
-    Returns ``(states, timesteps)`` stacked on a leading time axis (numpy), the reset state
-    first, cut after the first step that terminates or truncates the episode.
+    Returns ``(states, timesteps)`` stacked on a leading time axis (numpy, ``states.road``
+    filled in), the reset state first, cut after the first step that terminates or truncates
+    the episode.
     """
-    policy = _default_policy(target_speed) if policy is None else policy
+    policy = _default_policy(params, target_speed) if policy is None else policy
 
     def run(key):
         state, ts = env.reset(key, params)
@@ -645,6 +649,8 @@ def rollout(env, params, key, policy: Callable | None = None, steps: int = 150,
         return jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a, b]), first, (states, tss))
 
     states, tss = to_numpy(jax.jit(run)(key))
+    states = states.replace(road=jax.tree_util.tree_map(lambda x: np.asarray(x)[states.map_index],
+                                                        params.maps))
     done = np.asarray(tss.terminated | tss.truncated)
     done[0] = False
     end = int(np.argmax(done)) + 1 if done.any() else len(done)

@@ -1,0 +1,273 @@
+"""The env on MetaDrive's whole block vocabulary: traffic routed through junctions, forced merges
+on in-ramps, spawning and accidents on every block, the scripted controller on random maps and
+the named scenarios, and the config that selects them.
+
+Oracles: shapely polygons for spawn overlaps, the road table itself for routes (a planned exit
+must be one of the segments the lane continues into), the separating-axis test (checked against
+shapely in test_geometry) for traffic overlaps over long rollouts.
+"""
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import envs
+from env_fixtures import shapely_box, shapely_circle
+from envs.safedrive import controllers, generator
+from envs.safedrive import traffic as tr
+from envs.safedrive.geometry import boxes_overlap
+from envs.safedrive.road import SEG_RAMP, lane_successors
+from envs.safedrive.types import EnvConfig
+
+FULL = envs.make("SafeDriveFull-v0")
+SCENARIO_ENVS = {name: envs.make(f"SafeDrive-{''.join(p.capitalize() for p in name.split('_'))}-v0")
+                 for name in generator.SCENARIOS}
+TRAFFIC_ENVS = {"full": FULL, "intersection": SCENARIO_ENVS["intersection"],
+                "roundabout": SCENARIO_ENVS["roundabout"], "in_ramp": SCENARIO_ENVS["in_ramp"]}
+TRAFFIC_BATCH, TRAFFIC_STEPS = 24, 800
+FAR_AWAY = jnp.array([1.0e5, 1.0e5])
+
+
+# ------------------------------------------------------------------ config and registration
+def test_env_ids_select_vocabulary_and_scenarios():
+    assert FULL.config.block_vocabulary == "full" and FULL.config.junctions
+    assert FULL.config.max_segments == generator.MapSpec(block_vocabulary="full").worst_case_segments
+    assert not envs.make("SafeDrive-v0").config.junctions
+    assert not SCENARIO_ENVS["sharp_left"].config.junctions
+    assert SCENARIO_ENVS["roundabout"].config.junctions
+    for name, env in SCENARIO_ENVS.items():
+        kinds = np.asarray(env.default_params.maps.block_kind)
+        assert (kinds[:, 2] == generator.SCENARIO_BLOCK[name]).all(), name
+
+
+@pytest.mark.parametrize("field, value, match", [
+    ("block_vocabulary", "everything", "block_vocabulary must be one of"),
+    ("scenario", "loop", "scenario must be one of"),
+    ("max_segments", 40, r"max_segments must lie in \[68, 256\]"),
+])
+def test_bad_vocabulary_config_is_rejected(field, value, match):
+    kw = {"block_vocabulary": "full", field: value}
+    with pytest.raises(ValueError, match=match):
+        EnvConfig(**kw)
+
+
+def test_scenario_needs_its_block_count_and_ids_fix_their_fields():
+    with pytest.raises(ValueError, match="num_blocks must be 3"):
+        EnvConfig(scenario="roundabout", num_blocks=4)
+    with pytest.raises(ValueError, match="fixed by this env id"):
+        envs.make("SafeDriveFull-v0", block_vocabulary="straight_curve")
+
+
+# ------------------------------------------------------------------ routes through junctions
+def test_planned_exits_are_lane_successors_random_and_stable():
+    """Every planned hop is a segment the previous hop's lane continues into; cars at one
+    approach take every exit; advancing one segment shifts the plan without changing it."""
+    road = jax.tree_util.tree_map(lambda x: x[0], SCENARIO_ENVS["intersection"].test_params.maps)
+    n = 600
+    approach = jnp.full((n,), int(road.route[2]), jnp.int32)  # the road into the intersection
+    lane = jnp.arange(n, dtype=jnp.int32) % 3
+    seeds = jax.random.bits(jax.random.key(0), (n,), jnp.uint32)
+    plan = tr.plan_lanes(road, approach, lane, seeds, jnp.zeros(n, jnp.int32))
+    seg, shift = np.asarray(plan.seg), np.asarray(plan.shift)
+    for h in range(1, seg.shape[1] - 1):
+        ok = seg[:, h + 1] >= 0
+        succ, succ_lane = lane_successors(road, jnp.asarray(np.maximum(seg[:, h], 0)),
+                                          jnp.asarray(np.asarray(lane) + shift[:, h]))
+        succ, succ_lane = np.asarray(succ), np.asarray(succ_lane)
+        hit = (succ == seg[:, h + 1, None]) & (succ_lane == (np.asarray(lane) + shift[:, h + 1])[:, None])
+        assert hit[ok].any(axis=1).all(), h
+    exits = set(seg[:, 2].tolist())
+    assert exits == set(np.asarray(road.successors[road.route[2]]).tolist()) - {-1}
+    counts = np.array([(seg[:, 2] == e).sum() for e in exits])
+    assert counts.min() > n / 3 * 0.7  # roughly uniform over the three turns
+    # One segment on: the plan from the next hop is the old plan shifted by one.
+    nxt = tr.plan_lanes(road, jnp.asarray(seg[:, 2]), jnp.asarray(np.asarray(lane) + shift[:, 2]),
+                        seeds, jnp.ones(n, jnp.int32))
+    valid = seg[:, 3] >= 0
+    np.testing.assert_array_equal(np.asarray(nxt.seg)[valid, 2], seg[valid, 3])
+
+
+# ------------------------------------------------------------------ traffic rollouts
+@functools.lru_cache(maxsize=None)
+def _traffic_only_rollout(name: str, density: float = 0.12):
+    """Every car driving from the first step with the ego far off the map."""
+    env = TRAFFIC_ENVS[name]
+    p = env.make_params(traffic_density=density, accident_prob=0.8)
+
+    def step(state, t):
+        cars = tr.step_traffic(state.traffic, state.objects, state.road, jnp.int32(10_000),
+                               jnp.int32(-1), jnp.float32(0), jnp.float32(0), FAR_AWAY,
+                               jnp.float32(0), jnp.float32(2.0), p.traffic_speed_kmh, p.dynamics,
+                               t, junctions=env.config.junctions)
+        c = cars
+        overlap = boxes_overlap(c.xy[:, None], c.heading[:, None], c.spec.length[:, None],
+                                c.spec.width[:, None], c.xy[None], c.heading[None],
+                                c.spec.length[None], c.spec.width[None])
+        overlap = overlap & c.valid[:, None] & c.valid[None] & ~jnp.eye(c.xy.shape[0], dtype=bool)
+        return state.replace(traffic=cars), (jnp.sum(overlap) // 2, c.valid, c.seg, c.speed)
+
+    @jax.jit
+    def run(keys):
+        states, _ = jax.vmap(env.reset, in_axes=(0, None))(keys, p)
+        states = env.with_road(states, p)
+        states = states.replace(traffic=states.traffic.replace(active=states.traffic.valid))
+        return states, jax.vmap(lambda s: jax.lax.scan(step, s, jnp.arange(TRAFFIC_STEPS)))(states)[1]
+
+    states, out = run(jax.random.split(jax.random.key(11), TRAFFIC_BATCH))
+    return env.with_road(states, p), tuple(np.asarray(x) for x in out)
+
+
+#: Overlapping car pairs allowed per car-step. Ramps and roundabouts: none. Intersections: two
+#: cars that each stopped inside the other's path (opposing left turns) can still meet, rarely
+#: (11 pair-steps in 24 envs x 800 steps on full maps, about 6e-5 per car-step; see README).
+OVERLAP_RATE = {"full": 1e-3, "intersection": 1e-3, "roundabout": 0.0, "in_ramp": 0.0}
+
+
+@pytest.mark.parametrize("name", ["full", "intersection", "roundabout", "in_ramp"])
+def test_traffic_does_not_overlap_and_leaves_the_map(name):
+    states, (overlaps, valid, seg, speed) = _traffic_only_rollout(name)
+    assert valid[:, 0].sum() >= 3 * TRAFFIC_BATCH  # there was traffic
+    assert overlaps.sum() <= OVERLAP_RATE[name] * valid.sum(), np.argwhere(overlaps > 0)[:5]
+    # The cars drive on and most of them leave through a map end within 80 s.
+    assert valid[:, -1].sum() < 0.5 * valid[:, 0].sum()
+    moving = speed[valid] > 1.0
+    assert moving.mean() > 0.5
+
+
+def test_intersection_traffic_takes_every_exit():
+    states, (_, valid, seg, _) = _traffic_only_rollout("intersection")
+    road = states.road
+    block = 2  # the intersection
+    sockets = np.asarray(road.block_sockets[:, block])  # (B, 3): right, straight, left exits
+    used = set()
+    for b in range(TRAFFIC_BATCH):
+        on = seg[b][valid[b]]
+        for k, sock in enumerate(sockets[b]):
+            if sock >= 0 and (on == sock).any():
+                used.add(k)
+    assert used == {0, 1, 2}
+
+
+def test_ramp_car_merges_before_its_lane_ends():
+    """A car put on the in-ramp's ramp joins the acceleration lane and changes into the main
+    road's rightmost lane before the acceleration lane stops (MetaDrive's forced lane change);
+    it never passes the end of that lane, and it drives on to the map's end."""
+    env = SCENARIO_ENVS["in_ramp"]
+    p = env.make_params(traffic_density=0.0, accident_prob=0.0)
+    state, _ = env.reset(jax.random.key(3), p)
+    state = env.with_road(state, p)
+    road = state.road
+    kinds, preds = np.asarray(road.seg_kind), np.asarray(road.predecessors[:, 0])
+    ramp_start = int(np.flatnonzero((kinds == SEG_RAMP) & (preds < 0))[0])
+    t = state.traffic
+    t = t.replace(seg=t.seg.at[0].set(ramp_start), s=t.s.at[0].set(2.0),
+                  d=t.d.at[0].set(0.5 * road.lane_width[ramp_start]), target_lane=t.target_lane.at[0].set(0),
+                  valid=t.valid.at[0].set(True), active=t.active.at[0].set(True),
+                  speed=t.speed.at[0].set(8.0))
+    state = state.replace(traffic=t)
+
+    @jax.jit
+    def run(state):
+        def step(s, i):
+            cars = tr.step_traffic(s.traffic, s.objects, s.road, jnp.int32(10_000), jnp.int32(-1),
+                                   jnp.float32(0), jnp.float32(0), FAR_AWAY, jnp.float32(0),
+                                   jnp.float32(2.0), p.traffic_speed_kmh, p.dynamics, i)
+            return s.replace(traffic=cars), (cars.seg[0], cars.s[0], cars.d[0], cars.valid[0])
+        return jax.lax.scan(step, state, jnp.arange(600))[1]
+
+    seg, s, d, valid = map(np.asarray, run(state))
+    n_main = int(road.num_lanes[road.route[0]])
+    accel_seg = int(np.flatnonzero(np.asarray(road.num_lanes) == n_main + 1)[0])
+    on_accel = seg == accel_seg
+    assert on_accel.any()  # it reached the acceleration road
+    assert (s[on_accel] <= float(road.length[accel_seg]) + 1e-3).all()
+    after = np.flatnonzero(on_accel)[-1] + 1
+    assert valid[after] and seg[after] == int(road.successors[accel_seg, 0])
+    assert d[after] <= n_main * float(road.lane_width[accel_seg])  # on a main-road lane
+    assert not valid[-1]  # and it left the map at the end
+
+
+# ------------------------------------------------------------------ reset on every block
+@functools.lru_cache(maxsize=None)
+def _full_resets():
+    p = FULL.make_params(traffic_density=0.3, accident_prob=1.0)
+    states, _ = jax.jit(jax.vmap(FULL.reset, in_axes=(0, None)))(
+        jax.random.split(jax.random.key(5), 48), p)
+    states = FULL.with_road(states, p)
+    return jax.tree_util.tree_map(np.asarray, states.replace(key=None))
+
+
+def test_cars_spawn_on_spawn_roads_without_overlap():
+    st = _full_resets()
+    t, o, road = st.traffic, st.objects, st.road
+    spawned = 0
+    for b in range(t.valid.shape[0]):
+        idx = np.flatnonzero(t.valid[b])
+        spawned += len(idx)
+        assert road.spawnable[b][t.seg[b, idx]].all()
+        cars = [shapely_box(*t.xy[b, k], t.heading[b, k], t.spec.length[b, k], t.spec.width[b, k])
+                for k in idx]
+        statics = [shapely_box(*o.box_xy[b, k], o.box_heading[b, k], o.box_length[b, k],
+                               o.box_width[b, k]) for k in np.flatnonzero(o.box_valid[b])]
+        statics += [shapely_circle(*o.circle_xy[b, k], o.circle_radius[b, k])
+                    for k in np.flatnonzero(o.circle_valid[b])]
+        for u in range(len(cars)):
+            for v in range(u + 1, len(cars)):
+                assert cars[u].intersection(cars[v]).area < 1e-6, (b, idx[u], idx[v])
+            for obj in statics:
+                assert not cars[u].intersects(obj), (b, idx[u])
+    assert spawned > 10 * t.valid.shape[0]
+
+
+def test_accidents_only_on_metadrive_accident_roads():
+    st = _full_resets()
+    o, road = st.objects, st.road
+    ramp_scenes = 0
+    for b in range(o.box_valid.shape[0]):
+        allowed = set(road.block_accident_segs[b].reshape(-1).tolist()) - {-1}
+        allowed |= {int(road.predecessors[b, a, 0]) for a in allowed}  # a triangle may sit behind
+        segs = list(o.box_seg[b][o.box_valid[b]]) + list(o.circle_seg[b][o.circle_valid[b]])
+        assert set(int(x) for x in segs) <= allowed, b
+        kinds = road.block_kind[b][road.block[b][np.asarray(segs, int)]] if segs else []
+        assert set(np.asarray(kinds).tolist()) <= set(generator.ACCIDENT_BLOCKS)
+        ramp_scenes += int(np.isin(kinds, [generator.BLOCK_IN_RAMP, generator.BLOCK_OUT_RAMP]).any())
+    assert ramp_scenes > 0  # ramps do get scenes
+
+
+# ------------------------------------------------------------------ the scripted controller
+def _controller_arrivals(env, seeds: range) -> np.ndarray:
+    """Whether the middle-lane route follower reaches the destination on each map (no traffic,
+    no accidents, 1000 steps)."""
+    p = env.make_params(seeds=seeds, traffic_density=0.0, accident_prob=0.0)
+
+    def single(i):
+        one = p.replace(maps=jax.tree_util.tree_map(lambda x: x[i][None], p.maps))
+        state, _ = env.reset(jax.random.key(0), one)
+
+        def body(carry, _):
+            state, done, arrived = carry
+            nxt, ts = env.step(state, controllers.route_following_action(state, one, lane=1), one)
+            nxt = jax.tree_util.tree_map(lambda n, o: jnp.where(done, o, n), nxt, state)
+            return (nxt, done | ts.terminated | ts.truncated, arrived | (ts.info.arrive_dest & ~done)), None
+
+        (_, _, arrived), _ = jax.lax.scan(body, (state, False, False), None, 1000)
+        return arrived
+
+    return np.asarray(jax.jit(jax.vmap(single))(jnp.arange(len(seeds))))
+
+
+def test_scripted_controller_reaches_the_destination_on_random_full_maps():
+    arrived = _controller_arrivals(FULL, range(0, 200))
+    assert arrived.mean() >= 0.95, np.flatnonzero(~arrived)
+
+
+@pytest.mark.parametrize("name", sorted(generator.SCENARIOS))
+def test_scripted_controller_reaches_the_destination_on_every_scenario(name):
+    env = SCENARIO_ENVS[name]
+    c = env.config
+    arrived = _controller_arrivals(env, range(c.test_start_seed, c.test_start_seed + c.num_test_maps))
+    assert arrived.all(), np.flatnonzero(~arrived)
