@@ -15,6 +15,7 @@ Exit status: 0 done, 2 bad flag, checkpoint or configuration.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 from pathlib import Path
@@ -100,7 +101,13 @@ def main(argv: Sequence[str] | None = None) -> int:
             if not hasattr(spec.env, "make_params"):
                 flag = "--seeds" if args.seeds is not None else "--scenario"
                 raise ValueError(f"{flag} needs a SafeDrive env, the run used {run.env}")
-            env_params = spec.env.make_params(seeds=args.seeds, scenario=args.scenario)
+            if args.scenario is not None:
+                # The scenario's own env: its maps' row count and junction traffic.
+                config = dataclasses.replace(spec.env.config, scenario=args.scenario,
+                                             block_vocabulary="straight_curve", max_segments=None)
+                spec = dataclasses.replace(spec, env=type(spec.env)(config))
+            env_params = (spec.env.make_params(seeds=args.seeds) if args.seeds is not None
+                          else spec.env.test_params)
             maps_name = (f"scenario {args.scenario}" if args.scenario is not None
                          else f"seeds {args.seeds.start}-{args.seeds.stop - 1}")
         else:
