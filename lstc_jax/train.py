@@ -310,11 +310,14 @@ def execute(plan: RunPlan, progress: bool = True) -> RunResult:
                     f"stopping: non-finite {', '.join(bad)} in iteration {i + 1} (env steps "
                     f"{i * batch}..{(i + 1) * batch}); the last good state (after iteration {i}) "
                     f"is kept in {plan.out / ckpt.CHECKPOINT_NAME}")
-            state = new_state
             row = {"iteration": i + 1, "env_steps": (i + 1) * batch, **metrics,
                    "iteration_s": seconds, "steps_per_s": batch / seconds,
                    "wall_s": time.perf_counter() - started}
+            # Row first, then the state: a Ctrl-C between the two checkpoints the state before
+            # this iteration, whose row a resume drops and writes again (never a state without
+            # its row).
             log.write(row)
+            state = new_state
             if i == start and progress:
                 bar.write(f"first iteration (compile included): {seconds:.1f} s")
             bar.set_postfix(_postfix(metrics), refresh=False)
