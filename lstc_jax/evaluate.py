@@ -22,7 +22,6 @@ from pathlib import Path
 from typing import Sequence
 
 import jax
-import numpy as np
 
 from lstc_jax import checkpoint as ckpt
 from lstc_jax.evaluation import METRICS, group_statistics

@@ -20,7 +20,6 @@ model along its long side.
 """
 from __future__ import annotations
 
-import jax
 import jax.numpy as jnp
 
 from envs.safedrive.types import FEASIBLE, INFEASIBLE, UNLABELLED
