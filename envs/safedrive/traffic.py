@@ -134,8 +134,8 @@ def plan_lanes(road: RoadMap, seg: jax.Array, lane: jax.Array, route_seed: jax.A
                segs_done: jax.Array) -> LanePlan:
     """Each car's planned lane from its current segment ``seg`` and lane ``lane`` (K,).
 
-    The exit taken out of the car's n-th segment is ``_mix(route_seed + n * golden)`` among the
-    segments its lane continues into, so it is the same at every step."""
+    The exit taken out of the car's n-th segment is ``_mix(route_seed ^ (n * golden))`` modulo
+    the number of segments its lane continues into, so it is the same at every step."""
     pred_segs, pred_lanes = lane_predecessors(road, seg, lane)
     segs = [pred_segs[:, 0], seg]
     lanes = [pred_lanes[:, 0], lane]

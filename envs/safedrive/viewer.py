@@ -59,7 +59,7 @@ from matplotlib.lines import Line2D
 
 from envs.safedrive import observation, scene
 from envs.safedrive.road import LINE_BROKEN, LINE_CONTINUOUS
-from envs.safedrive.types import EGO_FEATURES, NAVI_FEATURES
+from envs.safedrive.types import EGO_FEATURES, NAVI_FEATURES, road_of
 
 DPI = 100
 DEFAULT_SIZE = (512, 512)
@@ -649,8 +649,7 @@ def rollout(env, params, key, policy: Callable | None = None, steps: int = 150,
         return jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a, b]), first, (states, tss))
 
     states, tss = to_numpy(jax.jit(run)(key))
-    states = states.replace(road=jax.tree_util.tree_map(lambda x: np.asarray(x)[states.map_index],
-                                                        params.maps))
+    states = states.replace(road=to_numpy(road_of(params.maps, states.map_index)))
     done = np.asarray(tss.terminated | tss.truncated)
     done[0] = False
     end = int(np.argmax(done)) + 1 if done.any() else len(done)
