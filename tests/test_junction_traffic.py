@@ -32,6 +32,14 @@ TRAFFIC_BATCH, TRAFFIC_STEPS = 24, 800
 FAR_AWAY = jnp.array([1.0e5, 1.0e5])
 
 
+def step_traffic_alone(state, p, t, junctions):
+    """One traffic step with the ego parked far off the map and every block triggered."""
+    return tr.step_traffic(state.traffic, state.objects, state.road, jnp.int32(10_000),
+                           jnp.int32(-1), jnp.float32(0), jnp.float32(0), FAR_AWAY,
+                           jnp.float32(0), jnp.float32(2.0), p.traffic_speed_kmh, p.dynamics, t,
+                           junctions=junctions)
+
+
 # ------------------------------------------------------------------ config and registration
 def test_env_ids_select_vocabulary_and_scenarios():
     assert FULL.config.block_vocabulary == "full" and FULL.config.junctions
@@ -99,10 +107,7 @@ def _traffic_only_rollout(name: str, density: float = 0.12):
     p = env.make_params(traffic_density=density, accident_prob=0.8)
 
     def step(state, t):
-        cars = tr.step_traffic(state.traffic, state.objects, state.road, jnp.int32(10_000),
-                               jnp.int32(-1), jnp.float32(0), jnp.float32(0), FAR_AWAY,
-                               jnp.float32(0), jnp.float32(2.0), p.traffic_speed_kmh, p.dynamics,
-                               t, junctions=env.config.junctions)
+        cars = step_traffic_alone(state, p, t, env.config.junctions)
         c = cars
         overlap = boxes_overlap(c.xy[:, None], c.heading[:, None], c.spec.length[:, None],
                                 c.spec.width[:, None], c.xy[None], c.heading[None],
@@ -173,9 +178,7 @@ def test_ramp_car_merges_before_its_lane_ends():
     @jax.jit
     def run(state):
         def step(s, i):
-            cars = tr.step_traffic(s.traffic, s.objects, s.road, jnp.int32(10_000), jnp.int32(-1),
-                                   jnp.float32(0), jnp.float32(0), FAR_AWAY, jnp.float32(0),
-                                   jnp.float32(2.0), p.traffic_speed_kmh, p.dynamics, i)
+            cars = step_traffic_alone(s, p, i, env.config.junctions)
             return s.replace(traffic=cars), (cars.seg[0], cars.s[0], cars.d[0], cars.valid[0])
         return jax.lax.scan(step, state, jnp.arange(600))[1]
 

@@ -51,7 +51,7 @@ from flax import struct
 from envs.safedrive import dynamics
 from envs.safedrive.geometry import boxes_overlap
 from envs.safedrive.road import (LINE_BROKEN, SEG_CONNECTOR, SEG_ROUNDABOUT, RoadMap,
-                                 frenet_to_world, lane_predecessors, lane_successors)
+                                 frenet_to_world, lane_ends, lane_predecessors, lane_successors)
 from envs.safedrive.types import StaticObjects, TrafficState
 
 LOOK_AHEAD = 30.0
@@ -396,8 +396,7 @@ def step_traffic(traffic: TrafficState, objects: StaticObjects, road: RoadMap, e
     road_goes_on = jnp.any(road.successors[traffic.seg] >= 0, axis=-1)
 
     def lane_stops(candidate):
-        segs, _ = lane_successors(road, traffic.seg, candidate)
-        return road_goes_on & jnp.all(segs < 0, axis=-1)
+        return road_goes_on & lane_ends(road, traffic.seg, candidate)
 
     def lane_option(offset):
         cand = lane + offset
