@@ -17,10 +17,10 @@ import pytest
 
 import envs
 from env_fixtures import shapely_box, shapely_circle
-from envs.safedrive import controllers, generator
+from envs.safedrive import controllers, generator, junctions
 from envs.safedrive import traffic as tr
 from envs.safedrive.geometry import boxes_overlap
-from envs.safedrive.road import SEG_RAMP, lane_successors
+from envs.safedrive.road import NO_CONFLICT, SEG_RAMP, lane_successors
 from envs.safedrive.types import EnvConfig
 
 FULL = envs.make("SafeDriveFull-v0")
@@ -36,7 +36,8 @@ def step_traffic_alone(state, p, t, junctions):
     """One traffic step with the ego parked far off the map and every block triggered."""
     return tr.step_traffic(state.traffic, state.objects, state.road, jnp.int32(10_000),
                            jnp.int32(-1), jnp.float32(0), jnp.float32(0), FAR_AWAY,
-                           jnp.float32(0), jnp.float32(2.0), p.traffic_speed_kmh, p.dynamics, t,
+                           jnp.float32(0), jnp.float32(4.5), jnp.float32(2.0),
+                           p.traffic_speed_kmh, p.dynamics, t,
                            junctions=junctions)
 
 
@@ -99,6 +100,48 @@ def test_planned_exits_are_lane_successors_random_and_stable():
     np.testing.assert_array_equal(np.asarray(nxt.seg)[valid, 2], seg[valid, 3])
 
 
+# ------------------------------------------------------------------ junction lane conflicts
+@pytest.mark.parametrize("name", ["roundabout", "intersection"])
+def test_junction_conflict_table_matches_shapely(name):
+    """junction_clear[b, a] against shapely: lanes conflict iff their centre lines come within
+    the radius, and the clear point is the last point of b within the radius of a."""
+    from shapely.geometry import LineString, Point
+
+    m = generator.generate_map(3, generator.scenario_spec(name))
+    first, clear = m["junction_first"], m["junction_clear"]
+    lanes = {}
+    for i in np.flatnonzero(first >= 0):
+        for lane in range(int(m["num_lanes"][i])):
+            d = (lane + 0.5) * float(m["lane_width"][i])
+            _, pts = junctions.lane_centre_points(m["start_xy"][i].astype(np.float64),
+                                                  float(m["start_heading"][i]),
+                                                  float(m["length"][i]),
+                                                  float(m["curvature"][i]), d, step=0.05)
+            scale = 1.0 + float(m["curvature"][i]) * d  # lane metres per reference metre
+            lanes[int(first[i]) + lane] = (LineString(pts), scale)
+    assert len(lanes) == {"roundabout": 48, "intersection": 36}[name]
+    radius, checked, conflicts = junctions.CONFLICT_RADIUS, 0, 0
+    for b, (line_b, scale_b) in lanes.items():
+        for a, (line_a, _) in lanes.items():
+            if a == b:
+                assert clear[b, a] == NO_CONFLICT
+                continue
+            gap = line_a.distance(line_b)
+            if abs(gap - radius) < 0.05:
+                continue  # too close to the radius for a sampled table to decide
+            checked += 1
+            assert (clear[b, a] > 0.5 * NO_CONFLICT) == (gap < radius), (a, b, gap)
+            if gap < radius:
+                conflicts += 1
+                near = line_b.intersection(line_a.buffer(radius, quad_segs=64))
+                last = max(line_b.project(Point(c)) for g in getattr(near, "geoms", [near])
+                           for c in g.coords)  # lane metres along b
+                slack = 0.15  # the table samples every SAMPLE_STEP reference metres
+                assert (last / scale_b - slack <= clear[b, a]
+                        <= last / scale_b + junctions.SAMPLE_STEP + slack), (a, b)
+    assert checked > 0.9 * len(lanes) ** 2 - len(lanes) and conflicts > len(lanes)
+
+
 # ------------------------------------------------------------------ traffic rollouts
 @functools.lru_cache(maxsize=None)
 def _traffic_only_rollout(name: str, density: float = 0.12):
@@ -126,17 +169,11 @@ def _traffic_only_rollout(name: str, density: float = 0.12):
     return env.with_road(states, p), tuple(np.asarray(x) for x in out)
 
 
-#: Overlapping car pairs allowed per car-step. Ramps and roundabouts: none. Intersections: two
-#: cars that each stopped inside the other's path (opposing left turns) can still meet, rarely
-#: (11 pair-steps in 24 envs x 800 steps on full maps, about 6e-5 per car-step; see README).
-OVERLAP_RATE = {"full": 1e-3, "intersection": 1e-3, "roundabout": 0.0, "in_ramp": 0.0}
-
-
 @pytest.mark.parametrize("name", ["full", "intersection", "roundabout", "in_ramp"])
 def test_traffic_does_not_overlap_and_leaves_the_map(name):
     states, (overlaps, valid, seg, speed) = _traffic_only_rollout(name)
     assert valid[:, 0].sum() >= 3 * TRAFFIC_BATCH  # there was traffic
-    assert overlaps.sum() <= OVERLAP_RATE[name] * valid.sum(), np.argwhere(overlaps > 0)[:5]
+    assert overlaps.sum() == 0, np.argwhere(overlaps > 0)[:5]
     # The cars drive on and most of them leave through a map end within 80 s.
     assert valid[:, -1].sum() < 0.5 * valid[:, 0].sum()
     moving = speed[valid] > 1.0

@@ -170,7 +170,8 @@ class SafeDriveEnv(Environment[State, EnvParams]):
 
         cars = traffic.step_traffic(
             state.traffic, state.objects, road, ego.route_pos, loc.seg, loc.s, loc.d, new_xy,
-            kin.speed, ego.spec.width, params.traffic_speed_kmh, params.dynamics, state.step,
+            kin.speed, ego.spec.length, ego.spec.width, params.traffic_speed_kmh, params.dynamics,
+            state.step,
             junctions=c.junctions)
 
         crash_vehicle, hit_solid_object, hit_circle = self._collisions(kin, ego.spec, cars,

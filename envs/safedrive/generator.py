@@ -43,6 +43,7 @@ import numpy as np
 import jax.numpy as jnp
 
 from envs.safedrive import blocks as blk
+from envs.safedrive import junctions
 from envs.safedrive.blocks import (BLOCK_CURVE, BLOCK_FIRST, BLOCK_IN_RAMP, BLOCK_INTERSECTION,
                                    BLOCK_OUT_RAMP, BLOCK_ROUNDABOUT, BLOCK_STRAIGHT,
                                    BLOCK_T_INTERSECTION)
@@ -59,6 +60,9 @@ BLOCK_PROBABILITIES_V2 = {BLOCK_CURVE: 0.3, BLOCK_STRAIGHT: 0.1, BLOCK_IN_RAMP: 
                           BLOCK_OUT_RAMP: 0.1, BLOCK_INTERSECTION: 0.15,
                           BLOCK_T_INTERSECTION: 0.15, BLOCK_ROUNDABOUT: 0.1}
 VOCABULARIES = {"straight_curve": BLOCK_PROBABILITIES, "full": BLOCK_PROBABILITIES_V2}
+#: Junction segments of each junction block: a roundabout's 4 entries, 4 ring arcs, 4 exit bends
+#: and 4 links; an intersection's 12 turn connectors, a T-intersection's 6.
+JUNCTION_ROWS = {BLOCK_ROUNDABOUT: 16, BLOCK_INTERSECTION: 12, BLOCK_T_INTERSECTION: 6}
 #: Blocks MetaDrive's TrafficObjectManager may place an accident scene on.
 ACCIDENT_BLOCKS = (BLOCK_STRAIGHT, BLOCK_CURVE, BLOCK_IN_RAMP, BLOCK_OUT_RAMP)
 
@@ -183,6 +187,19 @@ class MapSpec:
             return size[BLOCK_FIRST] + sum(size[blk.KIND_OF_ID[c]] for c in self.block_sequence)
         kinds = VOCABULARIES[self.block_vocabulary]
         return size[BLOCK_FIRST] + self.num_blocks * max(size[k] for k in kinds)
+
+    @property
+    def max_junction_lanes(self) -> int:
+        """Rows of ``RoadMap.junction_clear``: the junction lanes of the largest map (at least
+        one, so maps without junctions keep a valid shape)."""
+        if self.is_original:
+            rows = 0
+        elif self.block_sequence is not None:
+            rows = sum(JUNCTION_ROWS.get(blk.KIND_OF_ID[c], 0) for c in self.block_sequence)
+        else:
+            rows = self.num_blocks * max(JUNCTION_ROWS.get(k, 0)
+                                         for k in VOCABULARIES[self.block_vocabulary])
+        return max(1, rows) * self.num_lanes
 
     @property
     def max_block_slots(self) -> int:
@@ -342,6 +359,12 @@ def _pack(segments, block_kinds, spec: MapSpec) -> dict[str, np.ndarray]:
             out["block_accident_segs"][b, 0] = out["block_first_seg"][b]
         elif kind == BLOCK_CURVE:
             out["block_accident_segs"][b] = out["block_first_seg"][b], out["block_last_seg"][b]
+    return _with_junction_table(out, spec)
+
+
+def _with_junction_table(out: dict, spec: MapSpec) -> dict:
+    out["junction_first"], out["junction_clear"] = junctions.conflict_table(
+        out, spec.max_junction_lanes)
     return out
 
 
@@ -559,7 +582,7 @@ def _pack_blocks(blocks: list, used: list, spec: MapSpec) -> dict[str, np.ndarra
         for k, local in enumerate(block.accident):
             if local >= 0:
                 out["block_accident_segs"][b, k] = gid[b][local]
-    return out
+    return _with_junction_table(out, spec)
 
 
 def _wrap(angle: float) -> float:

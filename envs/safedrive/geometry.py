@@ -86,24 +86,26 @@ def boxes_overlap(center_a: jax.Array, heading_a: jax.Array, length_a: jax.Array
     Returns:
       (...) bool.
     """
-    axes_a = (unit_vector(heading_a), unit_vector(heading_a + 0.5 * jnp.pi))
-    axes_b = (unit_vector(heading_b), unit_vector(heading_b + 0.5 * jnp.pi))
-    half_a = (0.5 * length_a, 0.5 * width_a)
-    half_b = (0.5 * length_b, 0.5 * width_b)
+    # Trigonometry at the inputs' own shapes; the barrier keeps XLA from fusing it into the
+    # broadcast pairwise kernel, where it would be recomputed for every pair.
+    axis_a, axis_b = jax.lax.optimization_barrier((unit_vector(heading_a), unit_vector(heading_b)))
     offset = center_b - center_a
 
     def dot(u, v):
         return u[..., 0] * v[..., 0] + u[..., 1] * v[..., 1]
 
-    overlap = jnp.ones(jnp.shape(dot(offset, axes_a[0])), dtype=bool)
-    for axis, own_half in ((axes_a[0], half_a[0]), (axes_a[1], half_a[1])):
-        other_half = half_b[0] * jnp.abs(dot(axis, axes_b[0])) + half_b[1] * jnp.abs(
-            dot(axis, axes_b[1]))
-        overlap &= jnp.abs(dot(offset, axis)) <= own_half + other_half
-    for axis, own_half in ((axes_b[0], half_b[0]), (axes_b[1], half_b[1])):
-        other_half = half_a[0] * jnp.abs(dot(axis, axes_a[0])) + half_a[1] * jnp.abs(
-            dot(axis, axes_a[1]))
-        overlap &= jnp.abs(dot(offset, axis)) <= own_half + other_half
+    def cross(u, v):
+        return u[..., 0] * v[..., 1] - u[..., 1] * v[..., 0]
+
+    # |cos| and |sin| of the angle between the boxes: the projections of one box's axes on the
+    # other's, the same for both boxes.
+    cos_ab, sin_ab = jnp.abs(dot(axis_a, axis_b)), jnp.abs(cross(axis_a, axis_b))
+    half_la, half_wa, half_lb, half_wb = 0.5 * length_a, 0.5 * width_a, 0.5 * length_b, 0.5 * width_b
+    # Separating axes: each box's heading (projection = dot) and its normal (= cross).
+    overlap = jnp.abs(dot(offset, axis_a)) <= half_la + half_lb * cos_ab + half_wb * sin_ab
+    overlap &= jnp.abs(cross(axis_a, offset)) <= half_wa + half_lb * sin_ab + half_wb * cos_ab
+    overlap &= jnp.abs(dot(offset, axis_b)) <= half_lb + half_la * cos_ab + half_wa * sin_ab
+    overlap &= jnp.abs(cross(axis_b, offset)) <= half_wb + half_la * sin_ab + half_wa * cos_ab
     return overlap
 
 

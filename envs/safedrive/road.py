@@ -42,6 +42,8 @@ SEG_PAD, SEG_ROAD, SEG_RAMP, SEG_CONNECTOR, SEG_ROUNDABOUT = -1, 0, 1, 2, 3
 #: ``block_s0`` of a segment that is not on its block's route path (it is never selected by a
 #: "segment at distance s into the block" lookup).
 OFF_ROUTE_BLOCK_S0 = 1.0e9
+#: ``RoadMap.junction_clear`` of two junction lanes whose paths never meet.
+NO_CONFLICT = -1.0e9
 
 
 @struct.dataclass
@@ -94,6 +96,12 @@ class RoadMap:
         (``road_1``, ``road_2`` of ``TrafficObjectManager``) on Straight, Curve, InRamp and
         OutRamp blocks, -1 elsewhere. On an out-ramp ``road_1`` is MetaDrive's deceleration road,
         whose first ``lane_width`` metres are the row before the one given here.
+      junction_first: (S,) int32 id of lane 0 of each junction segment (intersection connector,
+        roundabout part) among the map's junction lanes (lane ``l`` has id ``first + l``); -1 on
+        other segments.
+      junction_clear: (J, J) float32 for junction lanes b, a: the arc length on b's segment
+        (reference metres) past which a car's rear on b no longer stands in a's path;
+        ``NO_CONFLICT`` where the lanes never come close (see ``envs.safedrive.junctions``).
     """
 
     start_xy: jax.Array
@@ -124,6 +132,8 @@ class RoadMap:
     spawnable: jax.Array = None
     block_sockets: jax.Array = None
     block_accident_segs: jax.Array = None
+    junction_first: jax.Array = None
+    junction_clear: jax.Array = None
 
     def __post_init__(self):
         # Hand-built maps (tests, tools) may omit the new fields: give them chain-map values.
@@ -172,6 +182,8 @@ def _chain_defaults(road: RoadMap) -> dict:
     road_1 = jnp.where((kind == 1) | (kind == 2), first, -1)
     road_2 = jnp.where((kind == 2) & (last != first), last, -1)
     out["block_accident_segs"] = jnp.stack([road_1, road_2], axis=-1).astype(jnp.int32)
+    out["junction_first"] = jnp.full(valid.shape, -1, jnp.int32)
+    out["junction_clear"] = jnp.full(valid.shape[:-1] + (1, 1), NO_CONFLICT, jnp.float32)
     return out
 
 

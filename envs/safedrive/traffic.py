@@ -31,16 +31,19 @@ metre driven sideways, heading at most 0.25 rad off the lane's). A car changing 
 both lanes for the others; leftward changes start on even steps and rightward ones on odd steps,
 so two cars never merge into the same gap at once.
 
-Junctions (``junctions=True``, maps with intersections or roundabouts). Paths that cross or merge
-are found geometrically: each car's centre path is sampled every ``CONFLICT_SPACING`` metres from
-its position to ``CONFLICT_HORIZON`` ahead; two cars that do not follow each other in one lane
-conflict where a sample of one comes within ``CONFLICT_RADIUS`` of a sample of the other (or of
-the ego's position). The car farther from the conflict yields (ties: the higher slot index),
-treating the conflict point as a stopped obstacle; the nearer car goes first.
+Junctions (``junctions=True``, maps with intersections or roundabouts): a reservation of
+junction lanes (``junction_wait``). Which lanes of a junction cross, merge or diverge is
+precomputed per map (``RoadMap.junction_clear``, ``envs.safedrive.junctions``). A car within
+``LOOK_AHEAD`` of its next junction lane requests it and stops before it until no car (nor the
+ego) on a lane in its way still has its rear short of their conflict and no nearer request in
+its way goes first; a car too close to stop is committed and goes. Cars never change lanes
+inside a junction or within ``LOOK_AHEAD`` of one, so a car holds one lane all through. Traffic
+also stops for the ego standing in its lane on its current segment (junction segments overlap,
+so the ego's own localisation may name another).
 
 Deviation from MetaDrive: traffic cars are lane followers in Frenet coordinates, not PID-steered
-bicycle models; junction right of way is "nearest to the conflict goes first", not MetaDrive's
-physics-level contacts; cars are removed only when they drive past an end of the map.
+bicycle models; junction right of way is a lane reservation (nearest request first), not
+MetaDrive's physics-level contacts; cars are removed only when they drive past an end of the map.
 """
 from __future__ import annotations
 
@@ -49,8 +52,7 @@ import jax.numpy as jnp
 from flax import struct
 
 from envs.safedrive import dynamics
-from envs.safedrive.geometry import boxes_overlap
-from envs.safedrive.road import (LINE_BROKEN, SEG_CONNECTOR, SEG_ROUNDABOUT, RoadMap,
+from envs.safedrive.road import (LINE_BROKEN, NO_CONFLICT, RoadMap, frenet_on_segment,
                                  frenet_to_world, lane_ends, lane_predecessors, lane_successors)
 from envs.safedrive.types import StaticObjects, TrafficState
 
@@ -74,14 +76,11 @@ LATERAL_MARGIN = 0.3
 #: Segments past the current one a car plans (and looks) through: enough to see 30 m ahead past
 #: the shortest rows (a 3.5 m merge taper, 6.7 m ramp bends).
 PLAN_AHEAD = 3
-#: Junction conflicts: path samples every 3.75 m up to 15 m ahead; two samples closer than 3.2 m
-#: (more than the largest gap, 3.75 / sqrt 2, between samples of two crossing paths, less than
-#: one lane width).
-CONFLICT_SPACING = 3.75
-CONFLICT_HORIZON = 15.0
-JUNCTION_CARS = 10  # cars (nearest to a junction) that take part in the conflict check
-CONFLICT_RADIUS = 3.2
-BLOCKING_MARGIN = 0.3  # metres of clearance a car keeps from a car standing in its path
+#: Metres beyond its full-braking distance within which a car that may enter a junction lane
+#: is committed to it.
+COMMIT_SLACK = 1.0
+#: Cars (occupants of junction lanes first, then the nearest requests) in the reservation.
+JUNCTION_CARS = 12
 
 
 @struct.dataclass
@@ -248,104 +247,145 @@ def idm_acceleration(speed_kmh, front_dist, front_speed_kmh, target_kmh):
     return acc - jnp.where(has_front, ACC_FACTOR * (d_star / safe_dist) ** 2, 0.0)
 
 
-def path_samples(road: RoadMap, plan: LanePlan, own_pos, d, lane_width, distances):
-    """World points (K, M, 2) and lane headings (K, M) of each car's path ``distances`` (M,)
-    metres ahead along its plan, at the car's lateral offset carried through the lane shifts
-    (clamped at the plan's last segment's end)."""
-    target = own_pos[:, None] + distances[None, :]  # (K, M)
-    usable = plan.seg[:, 1:] >= 0  # hops from the current one
-    starts = plan.start[:, 1:]
-    begun = usable[:, None, :] & (starts[:, None, :] <= target[:, :, None])
-    hop = jnp.maximum(jnp.sum(begun, axis=-1) - 1, 0) + 1  # (K, M) index into plan hops
-    onehot = hop[:, :, None] == jnp.arange(plan.seg.shape[1])[None, None, :]  # (K, M, H)
-
-    def at_hop(x):
-        return _select(onehot, x[:, None, :], 0)
-
-    seg = at_hop(plan.seg)
-    s = (target - at_hop(plan.start)) / at_hop(plan.scale)
-    s = jnp.clip(s, 0.0, road.length[seg])
-    lateral = d[:, None] + at_hop(plan.shift) * lane_width[:, None]
-    return frenet_to_world(road, seg, s, lateral)
+def junction_lanes(road: RoadMap, plan: LanePlan, lane, dist_to_next, present, active):
+    """Each car's occupied junction lane and requested one (K,) int32, -1 for none: the
+    lane ``lane`` of its current segment if that is a junction segment (``present`` (K,): the
+    slot holds a car), and the lane of its next hop if that is a junction segment within
+    ``LOOK_AHEAD`` (``dist_to_next`` (K,) lane metres; ``active`` (K,): the car drives)."""
+    first = road.junction_first
+    cur_first = first[plan.seg[:, 1]]
+    occupied = jnp.where(present & (cur_first >= 0), cur_first + lane, -1)
+    next_seg = plan.seg[:, 2]
+    next_first = first[jnp.maximum(next_seg, 0)]
+    wants = active & (next_seg >= 0) & (next_first >= 0) & (dist_to_next <= LOOK_AHEAD)
+    request = jnp.where(wants, next_first + lane + plan.shift[:, 2], -1)
+    return occupied.astype(jnp.int32), request.astype(jnp.int32)
 
 
-def junction_yield(road: RoadMap, plan: LanePlan, own_pos, d, lane_width, xy, heading,
-                   half_length, half_width, same_lane, active, valid, ego_xy, ego_on_lane):
-    """Distance (K,) to the point where each car must stop for a car (or the ego) crossing or
-    merging into its path; +inf where it need not.
+def junction_wait(road: RoadMap, occupied, request, rear_s, dist_to_next, half_length, speed,
+                  brake, follows, ego_lane_id, ego_rear_s, ego_on_lane):
+    """Distance (J,) from each of J cars' centres to the start of the junction lane it may not
+    enter yet; +inf where it may go (or requests none).
 
-    Only the ``JUNCTION_CARS`` cars nearest to a junction segment (an intersection connector or
-    a roundabout bend) take part. Each one's path is sampled every ``CONFLICT_SPACING`` metres
-    from its position; cars i and j conflict where a sample of one lies within
-    ``CONFLICT_RADIUS`` of a sample of the other. Pairs where one follows the other in its lane
-    (``same_lane`` (K, K): car i follows car j) are left to the lane logic; so is the ego where
-    a car follows it (``ego_on_lane`` (K,)). The test is symmetric, so of two conflicting cars
-    exactly one yields: the one farther along its path from the conflict (ties: the higher slot
-    index), stopping its front a conflict radius short of it. A car whose body stands in
-    another's path blocks it whatever the order (it stopped late, or waits for a third car); of
-    two cars blocking each other the lower index goes.
+    A reservation through ``road.junction_clear`` over the lanes of ``junction_lanes``. A car
+    *requests* its next junction lane; it may enter unless (1) a car or the ego on a junction
+    lane in its way (``junction_clear``) has not got its rear past that lane's conflict, (2)
+    another request in its way is nearer its own junction lane (ties: the lower index) and not
+    held by (1), or (3) another request in its way is committed: too close to its lane to stop
+    at full braking. Committed cars always go. Two cars in one lane (``follows`` (J, J): car i
+    follows car j) are left to the lane logic. Where a car's occupied lane is in the way of a
+    request that crosses its own request, the request order alone decides (see below).
+
+    Args: ``occupied``, ``request`` (J,) junction lane ids (-1: none); ``rear_s`` (J,) each
+    car's rear's reference-line position in its current segment (m); ``dist_to_next`` (J,) lane
+    metres from its centre to its next hop; ``half_length`` (J,) m; ``speed`` (J,) m/s;
+    ``brake`` (J,) its full-brake deceleration (m/s^2, > 0); the ego's junction lane id (-1:
+    none) and rear position; ``ego_on_lane`` (J,) the car follows the ego.
     """
+    K = request.shape[0]
+    wants = request >= 0
+    front_room = dist_to_next - half_length
+    committed = wants & (front_room <= 0.5 * speed**2 / brake + COMMIT_SLACK)
+
+    def clear_of(lanes_in_way, mine):
+        """junction_clear[lanes_in_way (..), mine (K,) broadcast on the rows]."""
+        return road.junction_clear[jnp.maximum(lanes_in_way, 0), jnp.maximum(mine, 0)[:, None]]
+
+    slot = jnp.arange(K)
+    other = slot[None, :] != slot[:, None]
+    pair = other & ~follows & ~follows.T & wants[:, None]
+    # (K, K) [i, j]: j's request crosses i's (or is the same lane).
+    crossing = (clear_of(request[None, :], request) > 0.5 * NO_CONFLICT) | (
+        request[None, :] == request[:, None])
+    crossing = pair & wants[None, :] & crossing
+    ahead = (dist_to_next[None, :] < dist_to_next[:, None]) | (
+        (dist_to_next[None, :] == dist_to_next[:, None]) & (slot[None, :] < slot[:, None]))
+    # j's occupied lane against i's request, unless the two requests cross (they then wait for
+    # each other in request order: a roundabout's entry and the link before it each lead into
+    # the other's next lane).
+    in_way = clear_of(occupied[None, :], request)
+    occupant_blocks = pair & (occupied[None, :] >= 0) & ~crossing & (rear_s[None, :] <= in_way)
+    ego_in_way = road.junction_clear[jnp.maximum(ego_lane_id, 0), jnp.maximum(request, 0)]
+    ego_blocks = wants & (ego_lane_id >= 0) & ~ego_on_lane & (ego_rear_s <= ego_in_way)
+    held = (jnp.any(occupant_blocks, axis=1) | ego_blocks) & ~committed  # waits whatever else
+    # A request first in order that is itself held does not hold the ones after it: otherwise
+    # the cars on the lanes holding it could wait for those (a cycle).
+    goes_first = committed[None, :] | (ahead & ~held[None, :])
+    wait = (held | jnp.any(crossing & goes_first, axis=1)) & ~committed
+    return jnp.where(wait, dist_to_next, jnp.inf)
+
+
+def ego_in_path(road: RoadMap, plan: LanePlan, own_pos, lane_width, target_lane, half_width,
+                ego_xy, ego_half_width):
+    """Lane metres (K,) from each car's centre ahead to the ego where the ego stands in the
+    car's lane on its current segment (junction segments overlap, so the ego's own
+    localisation may name another one; requests for the next segment are held by the ego's
+    junction lane instead); +inf where it does not, within ``LOOK_AHEAD``."""
+    seg = plan.seg[:, 1]
+    s, d = frenet_on_segment(road, seg, ego_xy[None, :])
+    centre = (target_lane + 0.5) * lane_width
+    inside = ((s >= 0.0) & (s <= road.length[seg])
+              & (jnp.abs(d - centre) < half_width + ego_half_width + LATERAL_MARGIN))
+    ahead = s * plan.scale[:, 1] - own_pos
+    return jnp.where(inside & (ahead > 0.0) & (ahead <= LOOK_AHEAD), ahead, jnp.inf)
+
+
+def _junction_rules(road, plan, traffic, own_pos, lane_width, half_width, follows, active,
+                    stop_dist, front_dist, front_speed, ego_seg, ego_s, ego_d, ego_xy, ego_speed,
+                    ego_length, ego_width, dyn_params):
+    """``stop_dist``, ``front_dist``, ``front_speed`` (K,) with the junction reservation and the
+    ego on overlapping junction segments taken in.
+
+    Only the ``JUNCTION_CARS`` cars that matter most take part (occupants of junction lanes
+    first, then requests by distance); a request left out waits, so a car never enters a
+    junction lane unchecked (with more occupants than that, every request waits)."""
     K = plan.seg.shape[0]
     J = min(JUNCTION_CARS, K)
-    kind = road.seg_kind[jnp.maximum(plan.seg[:, 1:], 0)]
-    junction_hop = ((kind == SEG_CONNECTOR) | (kind == SEG_ROUNDABOUT)) & (plan.seg[:, 1:] >= 0)
-    to_junction = jnp.min(jnp.where(junction_hop, jnp.maximum(plan.start[:, 1:] - own_pos[:, None],
-                                                              0.0), jnp.inf), axis=1)
-    near = valid[:K] & (to_junction < CONFLICT_HORIZON + CONFLICT_SPACING)
-    _, sel = jax.lax.top_k(jnp.where(near, -to_junction, -jnp.inf), J)  # (J,) car slots
-    near_sel = near[sel]
+    # Materialised once: XLA would otherwise recompute the plan inside each gather below.
+    plan, own_pos, follows = jax.lax.optimization_barrier((plan, own_pos, follows))
+    dist_to_next = plan.start[:, 2] - own_pos
+    occupied, request = junction_lanes(road, plan, traffic.target_lane, dist_to_next,
+                                       traffic.valid, active)
+    score = jnp.where(occupied >= 0, -1.0, jnp.where(request >= 0, dist_to_next, jnp.inf))
+    _, sel = jax.lax.top_k(-score, J)  # (J,) slots
+    chosen = sel[None, :] == jnp.arange(K)[:, None]  # (K, J)
+    half_length = 0.5 * traffic.spec.length
+    brake = -dynamics.longitudinal_accel(traffic.speed, -1.0, traffic.spec, dyn_params)
+    ego_row = jnp.maximum(ego_seg, 0)
+    ego_first = road.junction_first[ego_row]
+    ego_lane = jnp.clip(jnp.floor(ego_d / road.lane_width[ego_row]), 0,
+                        road.num_lanes[ego_row] - 1).astype(jnp.int32)
+    ego_lane_id = jnp.where((ego_seg >= 0) & (ego_first >= 0), ego_first + ego_lane, -1)
+    wait = junction_wait(
+        road, occupied[sel], request[sel], (traffic.s - half_length / plan.scale[:, 1])[sel],
+        dist_to_next[sel], half_length[sel], traffic.speed[sel], jnp.maximum(brake, 0.5)[sel],
+        follows[sel][:, sel], ego_lane_id, ego_s - 0.5 * ego_length,
+        follows[sel, -1])  # the ego is the last obstacle
+    sub = LanePlan(seg=plan.seg[sel], shift=plan.shift[sel], start=plan.start[sel],
+                   scale=plan.scale[sel], stop=plan.stop[sel])
+    ego_ahead = ego_in_path(road, sub, own_pos[sel], lane_width[sel], traffic.target_lane[sel],
+                            half_width[sel], ego_xy, 0.5 * ego_width)
 
-    def pick(x):
-        return x[sel]
+    def to_slots(x):  # (J,) -> (K,), +inf off the selection (a one-hot min: cheaper than scatter)
+        return jnp.min(jnp.where(chosen, x[None, :], jnp.inf), axis=1)
 
-    sub = LanePlan(seg=pick(plan.seg), shift=pick(plan.shift), start=pick(plan.start),
-                   scale=pick(plan.scale), stop=pick(plan.stop))
-    distances = jnp.arange(0.0, CONFLICT_HORIZON + 1e-3, CONFLICT_SPACING)
-    pts, path_heading = path_samples(road, sub, pick(own_pos), pick(d), pick(lane_width),
-                                     distances)  # (J, M, 2), (J, M)
-    pts = pts.at[:, 0].set(pick(xy))  # the present sample where the car is, off its target lane
-    diff = pts[:, :, None, None, :] - pts[None, None, :, :, :]  # (J, M, J, M, 2)
-    close = jnp.sum(diff * diff, -1) < CONFLICT_RADIUS**2
-    mine = jnp.min(jnp.where(close, distances[None, :, None, None], jnp.inf), axis=(1, 3))
-    theirs = mine.T  # the same test seen from the other car
-    rank = jnp.arange(J)
-    lane_pair = same_lane[sel][:, sel]
-    pair = ~lane_pair & ~lane_pair.T & (rank[:, None] != rank[None, :])
-    pair = pair & near_sel[:, None] & near_sel[None, :]
-    lower = sel[None, :] < sel[:, None]  # (i, j): j has the lower slot index
-    they_go_first = (theirs < mine) | ((theirs == mine) & lower)
-    conflict = pair & jnp.isfinite(mine) & they_go_first
-    # Car i's body (grown by the margin) at each sample ahead against car j's body now.
-    grow = 2.0 * BLOCKING_MARGIN
-    touching = boxes_overlap(pts[:, 1:, None, :], path_heading[:, 1:, None],
-                             2.0 * pick(half_length)[:, None, None] + grow,
-                             2.0 * pick(half_width)[:, None, None] + grow,
-                             pick(xy)[None, None], pick(heading)[None, None],
-                             2.0 * pick(half_length)[None, None],
-                             2.0 * pick(half_width)[None, None])  # (J, M-1, J)
-    block_at = jnp.min(jnp.where(touching, distances[None, 1:, None], jnp.inf), axis=1)
-    in_my_way = jnp.isfinite(block_at)
-    blocked = pair & in_my_way & ~(in_my_way.T & ~lower)
-    wait_at = jnp.minimum(jnp.min(jnp.where(conflict, mine, jnp.inf), axis=1),
-                          jnp.min(jnp.where(blocked, block_at, jnp.inf), axis=1))
-    # The ego always has the right of way (its path is unknown: its present position only).
-    ego_close = jnp.sum((pts - ego_xy) ** 2, -1) < CONFLICT_RADIUS**2  # (J, M)
-    ego_first = jnp.min(jnp.where(ego_close, distances[None, :], jnp.inf), axis=1)
-    wait_at = jnp.minimum(wait_at, jnp.where(pick(ego_on_lane) | ~near_sel, jnp.inf, ego_first))
-    stop_at = jnp.where(jnp.isfinite(wait_at),
-                        jnp.maximum(wait_at - CONFLICT_RADIUS - pick(half_length), 0.1), jnp.inf)
-    out = jnp.min(jnp.where(sel[None, :] == jnp.arange(K)[:, None], stop_at[None, :], jnp.inf),
-                  axis=1)  # back to slots (a one-hot min: cheaper on CPU than a scatter)
-    return jnp.where(active, out, jnp.inf)
+    left_out = (request >= 0) & ~jnp.any(chosen, axis=1)
+    stop_dist = jnp.minimum(stop_dist, jnp.where(left_out, dist_to_next, to_slots(wait)))
+    ego_ahead = to_slots(ego_ahead)
+    nearer = ego_ahead < front_dist
+    # Materialised once, for the same reason: they feed every lane decision.
+    return jax.lax.optimization_barrier((stop_dist, jnp.where(nearer, ego_ahead, front_dist),
+                                         jnp.where(nearer, ego_speed, front_speed)))
 
 
 def step_traffic(traffic: TrafficState, objects: StaticObjects, road: RoadMap, ego_route_pos,
-                 ego_seg, ego_s, ego_d, ego_xy, ego_speed, ego_width, target_kmh, dyn_params,
-                 step, junctions: bool = False) -> TrafficState:
+                 ego_seg, ego_s, ego_d, ego_xy, ego_speed, ego_length, ego_width, target_kmh,
+                 dyn_params, step, junctions: bool = False) -> TrafficState:
     """Advance every traffic car by one control step (``step``: the env's step counter).
 
-    ``junctions`` (static) turns on the geometric conflict check of crossing and merging paths,
-    needed on maps with intersections and roundabouts only."""
+    ``junctions`` (static) turns on the reservation of junction lanes (``junction_wait``) and
+    the check for the ego standing in a car's path on overlapping junction segments, needed on
+    maps with intersections and roundabouts only."""
     K = traffic.seg.shape[0]
     # Trigger: a block's cars start once the ego reaches the road leading into the block.
     trigger_seg = road.block_last_seg[jnp.maximum(traffic.block - 1, 0)]
@@ -377,12 +417,10 @@ def step_traffic(traffic: TrafficState, objects: StaticObjects, road: RoadMap, e
     # The end of a lane that stops (a merge lane) is a wall; so is a junction conflict.
     stop_dist = plan.stop - own_pos
     if junctions:
-        follows = in_front & own  # (K, N): the lane logic already makes car i follow obstacle j
-        same_lane = follows[:, :K]
-        ego_on_lane = follows[:, -1]  # the ego is the last obstacle
-        stop_dist = jnp.minimum(stop_dist, junction_yield(
-            road, plan, own_pos, target_d, w, traffic.xy, traffic.heading,
-            0.5 * traffic.spec.length, hw, same_lane, active, valid, ego_xy, ego_on_lane))
+        stop_dist, front_dist, front_speed = _junction_rules(
+            road, plan, traffic, own_pos, w, hw, in_front & own, active, stop_dist, front_dist,
+            front_speed, ego_seg, ego_s, ego_d, ego_xy, ego_speed, ego_length, ego_width,
+            dyn_params)
     stop_dist = jnp.where(stop_dist <= LOOK_AHEAD, jnp.maximum(stop_dist, 0.1), jnp.inf)
     wall = stop_dist < front_dist
     front_dist = jnp.where(wall, stop_dist, front_dist)
@@ -393,6 +431,11 @@ def step_traffic(traffic: TrafficState, objects: StaticObjects, road: RoadMap, e
     lane = jnp.clip(jnp.floor(traffic.d / w), 0, n_lanes - 1).astype(jnp.int32)
     settled = jnp.abs(traffic.d - target_d) < 0.2
     may_change_here = active & settled & (road.inner_line[traffic.seg] == LINE_BROKEN)
+    # A car holds one junction lane from its request to its exit: no overtaking inside a
+    # junction or within LOOK_AHEAD of one (a change takes at least 14 m of driving).
+    next_first = road.junction_first[jnp.maximum(plan.seg[:, 2], 0)]
+    near_junction = (road.junction_first[traffic.seg] >= 0) | (
+        (plan.seg[:, 2] >= 0) & (next_first >= 0) & (plan.start[:, 2] - own_pos <= LOOK_AHEAD))
     road_goes_on = jnp.any(road.successors[traffic.seg] >= 0, axis=-1)
 
     def lane_stops(candidate):
@@ -413,7 +456,8 @@ def step_traffic(traffic: TrafficState, objects: StaticObjects, road: RoadMap, e
     right_ok, right_lane, right_dist, right_spd, right_rear = lane_option(+1)
 
     # Overtaking: every 50 steps, towards a faster lane with room.
-    wants = may_change_here & (phase >= LANE_CHANGE_FREQ) & jnp.isfinite(front_dist) & ~wall
+    wants = (may_change_here & ~near_junction & (phase >= LANE_CHANGE_FREQ)
+             & jnp.isfinite(front_dist) & ~wall)
 
     def overtake(ok, dist, spd, rear):
         spd_kmh = jnp.where(jnp.isfinite(dist), spd * 3.6, MAX_SPEED_KMH)
