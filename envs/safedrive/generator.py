@@ -108,17 +108,7 @@ def _segment_end(xy, heading, length, curvature):
 
 def _sample_centreline(xy, heading, length, curvature, road_width, step=2.0):
     """Points (N, 2) along the middle of a segment."""
-    s = np.linspace(0.0, length, max(2, int(np.ceil(length / step)) + 1))
-    psi = heading + curvature * s
-    if abs(curvature) < 1e-12:
-        pts = xy[None] + s[:, None] * np.array([np.cos(heading), np.sin(heading)])[None]
-    else:
-        half = 0.5 * curvature * s
-        chord = np.where(s > 0, 2.0 * np.sin(half) / curvature, 0.0)
-        mid = heading + half
-        pts = xy[None] + chord[:, None] * np.stack([np.cos(mid), np.sin(mid)], -1)
-    right = np.stack([np.sin(psi), -np.cos(psi)], -1)
-    return pts + 0.5 * road_width * right
+    return junctions.lane_centre_points(xy, heading, length, curvature, 0.5 * road_width, step)[1]
 
 
 class MapSpec:
