@@ -341,8 +341,6 @@ def _junction_rules(road, plan, traffic, own_pos, lane_width, half_width, follow
     junction lane unchecked (with more occupants than that, every request waits)."""
     K = plan.seg.shape[0]
     J = min(JUNCTION_CARS, K)
-    # Materialised once: XLA would otherwise recompute the plan inside each gather below.
-    plan, own_pos, follows = jax.lax.optimization_barrier((plan, own_pos, follows))
     dist_to_next = plan.start[:, 2] - own_pos
     occupied, request = junction_lanes(road, plan, traffic.target_lane, dist_to_next,
                                        traffic.valid, active)
@@ -373,9 +371,8 @@ def _junction_rules(road, plan, traffic, own_pos, lane_width, half_width, follow
     stop_dist = jnp.minimum(stop_dist, jnp.where(left_out, dist_to_next, to_slots(wait)))
     ego_ahead = to_slots(ego_ahead)
     nearer = ego_ahead < front_dist
-    # Materialised once, for the same reason: they feed every lane decision.
-    return jax.lax.optimization_barrier((stop_dist, jnp.where(nearer, ego_ahead, front_dist),
-                                         jnp.where(nearer, ego_speed, front_speed)))
+    return (stop_dist, jnp.where(nearer, ego_ahead, front_dist),
+            jnp.where(nearer, ego_speed, front_speed))
 
 
 def step_traffic(traffic: TrafficState, objects: StaticObjects, road: RoadMap, ego_route_pos,
