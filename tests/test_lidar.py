@@ -163,9 +163,13 @@ def test_jitted_equals_eager(scene):
     # that grazes an object between hit and miss. Only such rays may differ: ones whose reading
     # changes when every object grows or shrinks by MARGIN.
     differs = np.abs(jitted - eager) > 1e-6
-    grazing = np.abs(reference_for(scene, grow=MARGIN) - reference_for(scene, grow=-MARGIN)) > 1e-6
+    grown, shrunk = reference_for(scene, grow=MARGIN), reference_for(scene, grow=-MARGIN)
+    grazing = np.abs(grown - shrunk) > 1e-6
     assert not np.any(differs & ~grazing), np.flatnonzero(differs & ~grazing)
-    assert differs.sum() <= 1
+    # A scene may have several grazing rays (one circle tangent to two rays, say); whichever way
+    # each flips, both readings stay between the grown and the shrunk scene's.
+    for readings in (eager, jitted):
+        assert np.all(readings >= grown - TOLERANCE) and np.all(readings <= shrunk + TOLERANCE)
 
 
 @settings(max_examples=10, deadline=None)
