@@ -330,20 +330,18 @@ def ego_in_path(road: RoadMap, plan: LanePlan, own_pos, lane_width, target_lane,
     return jnp.where(inside & (ahead > 0.0) & (ahead <= LOOK_AHEAD), ahead, jnp.inf)
 
 
-def _junction_rules(road, plan, traffic, own_pos, lane_width, half_width, follows, active,
-                    stop_dist, front_dist, front_speed, ego_seg, ego_s, ego_d, ego_xy, ego_speed,
-                    ego_length, ego_width, dyn_params):
-    """``stop_dist``, ``front_dist``, ``front_speed`` (K,) with the junction reservation and the
-    ego on overlapping junction segments taken in.
+def _junction_rules(road, plan, traffic, own_pos, dist_to_next, occupied, request, lane_width,
+                    half_width, follows, stop_dist, front_dist, front_speed, ego_seg, ego_s,
+                    ego_d, ego_xy, ego_speed, ego_length, ego_width, dyn_params):
+    """``stop_dist``, ``front_dist``, ``front_speed`` (K,) with the junction reservation (over
+    ``junction_lanes``' ``occupied`` and ``request``) and the ego on overlapping junction
+    segments taken in.
 
     Only the ``JUNCTION_CARS`` cars that matter most take part (occupants of junction lanes
     first, then requests by distance); a request left out waits, so a car never enters a
     junction lane unchecked (with more occupants than that, every request waits)."""
     K = plan.seg.shape[0]
     J = min(JUNCTION_CARS, K)
-    dist_to_next = plan.start[:, 2] - own_pos
-    occupied, request = junction_lanes(road, plan, traffic.target_lane, dist_to_next,
-                                       traffic.valid, active)
     score = jnp.where(occupied >= 0, -1.0, jnp.where(request >= 0, dist_to_next, jnp.inf))
     _, sel = jax.lax.top_k(-score, J)  # (J,) slots
     chosen = sel[None, :] == jnp.arange(K)[:, None]  # (K, J)
@@ -413,11 +411,19 @@ def step_traffic(traffic: TrafficState, objects: StaticObjects, road: RoadMap, e
     front_dist, front_speed = _nearest(jnp.where(in_front & own, ahead, jnp.inf), speed)
     # The end of a lane that stops (a merge lane) is a wall; so is a junction conflict.
     stop_dist = plan.stop - own_pos
+    # A car holds one junction lane from its request to its exit: no overtaking inside a
+    # junction or within LOOK_AHEAD of one (a change takes at least 14 m of driving). Chain
+    # maps (``junctions`` False) have no junction lanes.
+    near_junction = jnp.zeros(K, bool)
     if junctions:
+        dist_to_next = plan.start[:, 2] - own_pos
+        occupied, request = junction_lanes(road, plan, traffic.target_lane, dist_to_next,
+                                           traffic.valid, active)
+        near_junction = (occupied >= 0) | (request >= 0)
         stop_dist, front_dist, front_speed = _junction_rules(
-            road, plan, traffic, own_pos, w, hw, in_front & own, active, stop_dist, front_dist,
-            front_speed, ego_seg, ego_s, ego_d, ego_xy, ego_speed, ego_length, ego_width,
-            dyn_params)
+            road, plan, traffic, own_pos, dist_to_next, occupied, request, w, hw, in_front & own,
+            stop_dist, front_dist, front_speed, ego_seg, ego_s, ego_d, ego_xy, ego_speed,
+            ego_length, ego_width, dyn_params)
     stop_dist = jnp.where(stop_dist <= LOOK_AHEAD, jnp.maximum(stop_dist, 0.1), jnp.inf)
     wall = stop_dist < front_dist
     front_dist = jnp.where(wall, stop_dist, front_dist)
@@ -428,11 +434,6 @@ def step_traffic(traffic: TrafficState, objects: StaticObjects, road: RoadMap, e
     lane = jnp.clip(jnp.floor(traffic.d / w), 0, n_lanes - 1).astype(jnp.int32)
     settled = jnp.abs(traffic.d - target_d) < 0.2
     may_change_here = active & settled & (road.inner_line[traffic.seg] == LINE_BROKEN)
-    # A car holds one junction lane from its request to its exit: no overtaking inside a
-    # junction or within LOOK_AHEAD of one (a change takes at least 14 m of driving).
-    next_first = road.junction_first[jnp.maximum(plan.seg[:, 2], 0)]
-    near_junction = (road.junction_first[traffic.seg] >= 0) | (
-        (plan.seg[:, 2] >= 0) & (next_first >= 0) & (plan.start[:, 2] - own_pos <= LOOK_AHEAD))
     road_goes_on = jnp.any(road.successors[traffic.seg] >= 0, axis=-1)
 
     def lane_stops(candidate):
