@@ -163,8 +163,9 @@ def shapely_circle(cx, cy, r):
 
 
 def map_row(maps, i):
-    """Map ``i`` of a bank as a dict of numpy arrays."""
-    return {k: np.asarray(v)[i] for k, v in vars(maps).items()}
+    """Map ``i`` of a bank as a dict of numpy arrays (``junction_row``, set only on an env's view
+    of its bank, left out)."""
+    return {k: np.asarray(v)[i] for k, v in vars(maps).items() if v is not None}
 
 
 def segment_polygon(m, seg, step: float = 0.5, d0: float = 0.0, d1: float | None = None) -> Polygon:

@@ -20,7 +20,7 @@ from hypothesis import strategies as st
 from shapely.geometry import Point, Polygon
 from shapely.ops import unary_union
 
-from env_fixtures import closed_form_point
+from env_fixtures import closed_form_point, map_row
 
 from envs.safedrive import blocks, generator, road
 from envs.safedrive.road import LINE_BROKEN, LINE_CONTINUOUS, LINE_NONE, RoadMap
@@ -147,7 +147,7 @@ def test_default_bank_is_unchanged_and_has_chain_values_in_new_fields():
     for field, value in ref.items():
         np.testing.assert_array_equal(np.asarray(getattr(bank, field))[0], value, err_msg=field)
     for i in range(2):
-        m = {k: np.asarray(v)[i] for k, v in vars(bank).items()}
+        m = map_row(bank, i)
         n = int(m["route_length"])
         assert np.all(m["succ_lane_offset"] == 0) and np.all(m["pred_lane_offset"] == 0)
         assert list(m["predecessors"][:n, 0]) == [-1] + list(range(n - 1))

@@ -20,8 +20,9 @@ from env_fixtures import shapely_box, shapely_circle
 from envs.safedrive import controllers, generator, junctions
 from envs.safedrive import traffic as tr
 from envs.safedrive.geometry import boxes_overlap
-from envs.safedrive.road import NO_CONFLICT, SEG_RAMP, lane_successors
-from envs.safedrive.types import EnvConfig
+from envs.safedrive.road import NO_CONFLICT, SEG_RAMP, lane_successors, world_to_frenet
+from envs.safedrive import road as road_mod
+from envs.safedrive.types import EnvConfig, road_of, road_view
 
 FULL = envs.make("SafeDriveFull-v0")
 SCENARIO_ENVS = {name: envs.make(f"SafeDrive-{''.join(p.capitalize() for p in name.split('_'))}-v0")
@@ -35,7 +36,8 @@ FAR_AWAY = jnp.array([1.0e5, 1.0e5])
 def step_traffic_alone(state, p, t, junctions):
     """One traffic step with the ego parked far off the map and every block triggered."""
     return tr.step_traffic(state.traffic, state.objects, state.road, jnp.int32(10_000),
-                           jnp.int32(-1), jnp.float32(0), jnp.float32(0), FAR_AWAY,
+                           jnp.int32(-1), jnp.float32(0), jnp.float32(0),
+                           world_to_frenet(state.road, FAR_AWAY),
                            jnp.float32(0), jnp.float32(4.5), jnp.float32(2.0),
                            p.traffic_speed_kmh, p.dynamics, t,
                            junctions=junctions)
@@ -140,6 +142,35 @@ def test_junction_conflict_table_matches_shapely(name):
                 assert (last / scale_b - slack <= clear[b, a]
                         <= last / scale_b + junctions.SAMPLE_STEP + slack), (a, b)
     assert checked > 0.9 * len(lanes) ** 2 - len(lanes) and conflicts > len(lanes)
+
+
+def test_road_view_reads_like_a_full_copy_of_its_map():
+    """The env's view of map j (its bank's conflict table kept in place) gives every field and
+    every junction_clear lookup of the copy road_of makes, eagerly and under vmap + jit."""
+    maps = FULL.default_params.maps
+    num_maps, num_junction_lanes = maps.junction_clear.shape[:2]
+    assert num_junction_lanes > 1
+    rng = np.random.default_rng(3)
+    lane_b = jnp.asarray(rng.integers(0, num_junction_lanes, (num_maps, 40)), jnp.int32)
+    lane_a = jnp.asarray(rng.integers(0, num_junction_lanes, (num_maps, 40)), jnp.int32)
+
+    def lookups(j, b, a):
+        return road_mod.junction_clear_at(road_view(maps, j), b, a)
+
+    batched = jax.jit(jax.vmap(lookups))(jnp.arange(num_maps), lane_b, lane_a)
+    for j in (0, num_maps // 2, num_maps - 1):
+        view, copy = road_view(maps, jnp.int32(j)), road_of(maps, j)
+        for name, value in vars(copy).items():
+            if name != "junction_clear" and value is not None:
+                np.testing.assert_array_equal(np.asarray(getattr(view, name)), np.asarray(value),
+                                              err_msg=name)
+        want = np.asarray(copy.junction_clear)[np.asarray(lane_b[j]), np.asarray(lane_a[j])]
+        np.testing.assert_array_equal(np.asarray(lookups(jnp.int32(j), lane_b[j], lane_a[j])), want)
+        np.testing.assert_array_equal(np.asarray(batched[j]), want)
+        # The copy's own (J, J) table answers the same through junction_clear_at.
+        np.testing.assert_array_equal(
+            np.asarray(road_mod.junction_clear_at(copy, lane_b[j], lane_a[j])), want)
+    assert bool(jnp.any(maps.junction_clear > 0.5 * NO_CONFLICT))  # the lookups see conflicts
 
 
 # ------------------------------------------------------------------ traffic rollouts

@@ -242,6 +242,7 @@ def test_generator_is_deterministic_and_seeds_differ():
                                          CONFIG.train_start_seed + CONFIG.num_train_maps), SPEC)
     for k, v in vars(bank).items():
         np.testing.assert_array_equal(np.asarray(v), np.asarray(getattr(TRAIN.maps, k)), err_msg=k)
+    assert bank.junction_row is None  # set only on road_view's views
 
 
 def test_train_and_test_banks_are_disjoint():
@@ -269,9 +270,9 @@ def test_reset_draws_its_road_from_the_bank_of_its_params():
             state, _ = reset1(jax.random.key(k), p)
             j = int(state.map_index)
             seen.add(j)
-            for name, v in vars(road_of(p.maps, state.map_index)).items():
-                np.testing.assert_array_equal(np.asarray(v), np.asarray(getattr(bank, name))[j],
-                                              err_msg=name)
+            for name, v in map_row(jax.tree_util.tree_map(lambda x: x[None], road_of(
+                    p.maps, state.map_index)), 0).items():
+                np.testing.assert_array_equal(v, np.asarray(getattr(bank, name))[j], err_msg=name)
         assert len(seen) > 1  # the map index depends on the key
 
 

@@ -10,7 +10,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 
 from envs.safedrive.road import frenet_to_world, radius_at
-from envs.safedrive.types import EnvParams, State, road_of
+from envs.safedrive.types import EnvParams, State, road_view
 
 
 def route_following_action(state: State, params: EnvParams, target_speed: float = 8.0,
@@ -22,7 +22,7 @@ def route_following_action(state: State, params: EnvParams, target_speed: float 
     The pursuit point lies ``lookahead`` metres ahead along the lane (shorter on tight bends),
     through the next route segments; the lane index carries over as in the road table (a lane
     that does not exist further on is clamped to the nearest one)."""
-    road, ego = road_of(params.maps, state.map_index), state.ego
+    road, ego = road_view(params.maps, state.map_index), state.ego
     w = road.lane_width[ego.seg]
     current_lane = jnp.clip(jnp.floor(ego.d / w), 0, road.num_lanes[ego.seg] - 1)
     lane_idx = current_lane if lane is None else jnp.asarray(lane, jnp.float32)

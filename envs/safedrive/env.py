@@ -26,9 +26,9 @@ from envs.core import Environment, TimeStep
 from envs.safedrive import dynamics, feasibility, generator, observation, reward, scene, traffic
 from envs.safedrive.geometry import box_circle_overlap, boxes_overlap
 from envs.safedrive.road import (LINE_CONTINUOUS, RoadMap, frenet_on_segment, frenet_to_world,
-                                 localize, reference_pose)
+                                 localize, reference_pose, world_to_frenet)
 from envs.safedrive.types import (OBS_SIZE, EgoState, EnvConfig, EnvParams, Info, State,
-                                  road_of, validate_params)
+                                  road_of, road_view, validate_params)
 
 SPAWN_LONGITUDE = 5.0
 ARRIVE_WINDOW = 5.0
@@ -125,7 +125,7 @@ class SafeDriveEnv(Environment[State, EnvParams]):
         k_map, k_lane, k_acc, k_traffic, k_ego, k_phase, k_next = jax.random.split(key, 7)
         num_maps = params.maps.length.shape[0]
         map_index = jax.random.randint(k_map, (), 0, num_maps)
-        road = road_of(params.maps, map_index)
+        road = road_view(params.maps, map_index)
 
         seg = road.route[0]
         lane = jax.random.randint(k_lane, (), 0, road.num_lanes[seg])
@@ -158,7 +158,7 @@ class SafeDriveEnv(Environment[State, EnvParams]):
                 f"action must have shape ({self.action_size},) = [steering, throttle/brake] in "
                 f"[-1, 1]; got shape {action.shape} (vmap the env for a batch)")
         c = self.config
-        road, ego = road_of(params.maps, state.map_index), state.ego
+        road, ego = road_view(params.maps, state.map_index), state.ego
         nonfinite = jnp.sum(~jnp.isfinite(action)).astype(jnp.int32)
         action = dynamics.sanitize_action(action)
 
@@ -166,10 +166,11 @@ class SafeDriveEnv(Environment[State, EnvParams]):
         new_xy = jnp.stack([kin.x, kin.y])
         last = road.route_length - 1
         next_seg = road.route[jnp.minimum(ego.route_pos + 1, last)]
-        loc = localize(road, new_xy, jnp.stack([ego.seg, next_seg]))
+        ego_frenet = world_to_frenet(road, new_xy)  # (S,) each: localisation and traffic share it
+        loc = localize(road, new_xy, jnp.stack([ego.seg, next_seg]), frenet=ego_frenet)
 
         cars = traffic.step_traffic(
-            state.traffic, state.objects, road, ego.route_pos, loc.seg, loc.s, loc.d, new_xy,
+            state.traffic, state.objects, road, ego.route_pos, loc.seg, loc.s, loc.d, ego_frenet,
             kin.speed, ego.spec.length, ego.spec.width, params.traffic_speed_kmh, params.dynamics,
             state.step,
             junctions=c.junctions)

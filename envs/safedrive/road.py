@@ -33,6 +33,8 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
+from envs.safedrive import fastmath
+
 LINE_NONE, LINE_BROKEN, LINE_CONTINUOUS = 0, 1, 2
 MAX_SUCCESSORS = 3
 MAX_PREDECESSORS = 3
@@ -102,6 +104,9 @@ class RoadMap:
       junction_clear: (J, J) float32 for junction lanes b, a: the arc length on b's segment
         (reference metres) past which a car's rear on b no longer stands in a's path;
         ``NO_CONFLICT`` where the lanes never come close (see ``envs.safedrive.junctions``).
+        In a map viewed in place in its bank (``envs.safedrive.types.road_view``) this is the
+        bank's whole (M, J, J) table and ``junction_row`` () the map's index in it; read it
+        through ``junction_clear_at``.
     """
 
     start_xy: jax.Array
@@ -134,13 +139,15 @@ class RoadMap:
     block_accident_segs: jax.Array = None
     junction_first: jax.Array = None
     junction_clear: jax.Array = None
+    junction_row: jax.Array = None
 
     def __post_init__(self):
         # Hand-built maps (tests, tools) may omit the new fields: give them chain-map values.
         if not hasattr(self.successors, "shape"):
             return  # a pytree of placeholders, not arrays
-        fill = _chain_defaults(self)
-        for name, value in fill.items():
+        if all(getattr(self, name) is not None for name in _CHAIN_DEFAULTED):
+            return
+        for name, value in _chain_defaults(self).items():
             if getattr(self, name) is None:
                 object.__setattr__(self, name, value)
 
@@ -152,6 +159,19 @@ class RoadMap:
     def road_width(self) -> jax.Array:
         """(S,) total width of each segment, metres."""
         return self.num_lanes * self.lane_width
+
+
+_CHAIN_DEFAULTED = ("succ_lane_offset", "predecessors", "pred_lane_offset", "inner_line",
+                    "seg_kind", "spawnable", "block_sockets", "block_accident_segs",
+                    "junction_first", "junction_clear")
+
+
+def junction_clear_at(road: RoadMap, lane_b: jax.Array, lane_a: jax.Array) -> jax.Array:
+    """``junction_clear[lane_b, lane_a]`` (shapes broadcast) of one map, whether the map holds
+    its own (J, J) table or views its bank's (M, J, J) one (``junction_row``)."""
+    if road.junction_clear.ndim == 3:
+        return road.junction_clear[road.junction_row, lane_b, lane_a]
+    return road.junction_clear[lane_b, lane_a]
 
 
 def _chain_defaults(road: RoadMap) -> dict:
@@ -236,7 +256,7 @@ def _frenet(p0, psi0, kappa, xy):
     radius = jnp.sqrt(cx**2 + cy**2)
     # Angle swept from the start point, which sits at -pi/2*sign(kappa) seen from the centre.
     sign = jnp.sign(safe_kappa)
-    swept = jnp.arctan2(cx, -sign * cy)
+    swept = fastmath.atan2(cx, -sign * cy)
     s_arc = swept * jnp.abs(rho)
     d_arc = sign * (radius - jnp.abs(rho))
     return jnp.where(is_arc, s_arc, along), jnp.where(is_arc, d_arc, -left)
@@ -275,15 +295,16 @@ class Localization:
     on_road: jax.Array
 
 
-def localize(road: RoadMap, xy: jax.Array, preferred: jax.Array) -> Localization:
+def localize(road: RoadMap, xy: jax.Array, preferred: jax.Array, frenet=None) -> Localization:
     """Locate a point, preferring the segments in ``preferred`` (in order) when they contain it.
 
     Args:
       xy: (2,) metres.
       preferred: (P,) int32 segment ids to try first (e.g. the ego's current and next route
         segments), -1 entries ignored.
+      frenet: the point's ``world_to_frenet`` (s, d), (S,) each, where the caller has it already.
     """
-    s_all, d_all = world_to_frenet(road, xy)
+    s_all, d_all = world_to_frenet(road, xy) if frenet is None else frenet
     inside = (
         road.valid
         & (s_all >= 0.0)

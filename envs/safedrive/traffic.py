@@ -51,9 +51,10 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from envs.safedrive import dynamics
-from envs.safedrive.road import (LINE_BROKEN, NO_CONFLICT, RoadMap, frenet_on_segment,
-                                 frenet_to_world, lane_ends, lane_predecessors, lane_successors)
+from envs.safedrive import dynamics, fastmath
+from envs.safedrive.road import (LINE_BROKEN, NO_CONFLICT, RoadMap, frenet_to_world,
+                                 junction_clear_at, lane_ends, lane_predecessors,
+                                 lane_successors)
 from envs.safedrive.types import StaticObjects, TrafficState
 
 LOOK_AHEAD = 30.0
@@ -289,7 +290,7 @@ def junction_wait(road: RoadMap, occupied, request, rear_s, dist_to_next, half_l
 
     def clear_of(lanes_in_way, mine):
         """junction_clear[lanes_in_way (..), mine (K,) broadcast on the rows]."""
-        return road.junction_clear[jnp.maximum(lanes_in_way, 0), jnp.maximum(mine, 0)[:, None]]
+        return junction_clear_at(road, jnp.maximum(lanes_in_way, 0), jnp.maximum(mine, 0)[:, None])
 
     slot = jnp.arange(K)
     other = slot[None, :] != slot[:, None]
@@ -305,7 +306,7 @@ def junction_wait(road: RoadMap, occupied, request, rear_s, dist_to_next, half_l
     # the other's next lane).
     in_way = clear_of(occupied[None, :], request)
     occupant_blocks = pair & (occupied[None, :] >= 0) & ~crossing & (rear_s[None, :] <= in_way)
-    ego_in_way = road.junction_clear[jnp.maximum(ego_lane_id, 0), jnp.maximum(request, 0)]
+    ego_in_way = junction_clear_at(road, jnp.maximum(ego_lane_id, 0), jnp.maximum(request, 0))
     ego_blocks = wants & (ego_lane_id >= 0) & ~ego_on_lane & (ego_rear_s <= ego_in_way)
     held = (jnp.any(occupant_blocks, axis=1) | ego_blocks) & ~committed  # waits whatever else
     # A request first in order that is itself held does not hold the ones after it: otherwise
@@ -316,13 +317,17 @@ def junction_wait(road: RoadMap, occupied, request, rear_s, dist_to_next, half_l
 
 
 def ego_in_path(road: RoadMap, plan: LanePlan, own_pos, lane_width, target_lane, half_width,
-                ego_xy, ego_half_width):
+                ego_frenet, ego_half_width):
     """Lane metres (K,) from each car's centre ahead to the ego where the ego stands in the
     car's lane on its current segment (junction segments overlap, so the ego's own
     localisation may name another one; requests for the next segment are held by the ego's
-    junction lane instead); +inf where it does not, within ``LOOK_AHEAD``."""
+    junction lane instead); +inf where it does not, within ``LOOK_AHEAD``.
+
+    ``ego_frenet``: the ego centre's ``(s, d)`` on every segment, (S,) each
+    (``road.world_to_frenet``): looked up, not recomputed per car (XLA fused the Frenet
+    transform into every consumer of the result, about 3 ms per 1024-env step)."""
     seg = plan.seg[:, 1]
-    s, d = frenet_on_segment(road, seg, ego_xy[None, :])
+    s, d = ego_frenet[0][seg], ego_frenet[1][seg]
     centre = (target_lane + 0.5) * lane_width
     inside = ((s >= 0.0) & (s <= road.length[seg])
               & (jnp.abs(d - centre) < half_width + ego_half_width + LATERAL_MARGIN))
@@ -332,7 +337,7 @@ def ego_in_path(road: RoadMap, plan: LanePlan, own_pos, lane_width, target_lane,
 
 def _junction_rules(road, plan, traffic, own_pos, dist_to_next, occupied, request, lane_width,
                     half_width, follows, stop_dist, front_dist, front_speed, ego_seg, ego_s,
-                    ego_d, ego_xy, ego_speed, ego_length, ego_width, dyn_params):
+                    ego_d, ego_frenet, ego_speed, ego_length, ego_width, dyn_params):
     """``stop_dist``, ``front_dist``, ``front_speed`` (K,) with the junction reservation (over
     ``junction_lanes``' ``occupied`` and ``request``) and the ego on overlapping junction
     segments taken in.
@@ -352,35 +357,37 @@ def _junction_rules(road, plan, traffic, own_pos, dist_to_next, occupied, reques
     ego_lane = jnp.clip(jnp.floor(ego_d / road.lane_width[ego_row]), 0,
                         road.num_lanes[ego_row] - 1).astype(jnp.int32)
     ego_lane_id = jnp.where((ego_seg >= 0) & (ego_first >= 0), ego_first + ego_lane, -1)
+    rear_s = traffic.s - half_length / plan.scale[:, 1]
+    brake = jnp.maximum(brake, 0.5)
+    speed = traffic.speed
     wait = junction_wait(
-        road, occupied[sel], request[sel], (traffic.s - half_length / plan.scale[:, 1])[sel],
-        dist_to_next[sel], half_length[sel], traffic.speed[sel], jnp.maximum(brake, 0.5)[sel],
+        road, occupied[sel], request[sel], rear_s[sel],
+        dist_to_next[sel], half_length[sel], speed[sel], brake[sel],
         follows[sel][:, sel], ego_lane_id, ego_s - 0.5 * ego_length,
         follows[sel, -1])  # the ego is the last obstacle
-    sub = LanePlan(seg=plan.seg[sel], shift=plan.shift[sel], start=plan.start[sel],
-                   scale=plan.scale[sel], stop=plan.stop[sel])
-    ego_ahead = ego_in_path(road, sub, own_pos[sel], lane_width[sel], traffic.target_lane[sel],
-                            half_width[sel], ego_xy, 0.5 * ego_width)
-
-    def to_slots(x):  # (J,) -> (K,), +inf off the selection (a one-hot min: cheaper than scatter)
-        return jnp.min(jnp.where(chosen, x[None, :], jnp.inf), axis=1)
-
+    # Back to slots, +inf off the selection: a one-hot min (cheaper than a scatter).
+    wait = jnp.min(jnp.where(chosen, wait[None, :], jnp.inf), axis=1)
     left_out = (request >= 0) & ~jnp.any(chosen, axis=1)
-    stop_dist = jnp.minimum(stop_dist, jnp.where(left_out, dist_to_next, to_slots(wait)))
-    ego_ahead = to_slots(ego_ahead)
+    stop_dist = jnp.minimum(stop_dist, jnp.where(left_out, dist_to_next, wait))
+    ego_ahead = ego_in_path(road, plan, own_pos, lane_width, traffic.target_lane, half_width,
+                            ego_frenet, 0.5 * ego_width)
     nearer = ego_ahead < front_dist
     return (stop_dist, jnp.where(nearer, ego_ahead, front_dist),
             jnp.where(nearer, ego_speed, front_speed))
 
 
 def step_traffic(traffic: TrafficState, objects: StaticObjects, road: RoadMap, ego_route_pos,
-                 ego_seg, ego_s, ego_d, ego_xy, ego_speed, ego_length, ego_width, target_kmh,
+                 ego_seg, ego_s, ego_d, ego_frenet, ego_speed, ego_length, ego_width, target_kmh,
                  dyn_params, step, junctions: bool = False) -> TrafficState:
     """Advance every traffic car by one control step (``step``: the env's step counter).
 
     ``junctions`` (static) turns on the reservation of junction lanes (``junction_wait``) and
     the check for the ego standing in a car's path on overlapping junction segments, needed on
-    maps with intersections and roundabouts only."""
+    maps with intersections and roundabouts only.
+
+    The ego: its route position, segment and Frenet ``(s, d)`` there (``ego_seg``, ``ego_s``,
+    ``ego_d``, ()), its ``(s, d)`` on every segment (``ego_frenet``, (S,) each, from
+    ``road.world_to_frenet``), speed (m/s), length and width (m)."""
     K = traffic.seg.shape[0]
     # Trigger: a block's cars start once the ego reaches the road leading into the block.
     trigger_seg = road.block_last_seg[jnp.maximum(traffic.block - 1, 0)]
@@ -422,7 +429,7 @@ def step_traffic(traffic: TrafficState, objects: StaticObjects, road: RoadMap, e
         near_junction = (occupied >= 0) | (request >= 0)
         stop_dist, front_dist, front_speed = _junction_rules(
             road, plan, traffic, own_pos, dist_to_next, occupied, request, w, hw, in_front & own,
-            stop_dist, front_dist, front_speed, ego_seg, ego_s, ego_d, ego_xy, ego_speed,
+            stop_dist, front_dist, front_speed, ego_seg, ego_s, ego_d, ego_frenet, ego_speed,
             ego_length, ego_width, dyn_params)
     stop_dist = jnp.where(stop_dist <= LOOK_AHEAD, jnp.maximum(stop_dist, 0.1), jnp.inf)
     wall = stop_dist < front_dist
@@ -520,7 +527,7 @@ def step_traffic(traffic: TrafficState, objects: StaticObjects, road: RoadMap, e
     segs_done = traffic.segs_done + moves_on.astype(jnp.int32)
     valid_now = traffic.valid & ~leaves
     xy, road_heading = frenet_to_world(road, new_seg, new_s, new_d)
-    heading = road_heading - jnp.clip(jnp.arctan2(d_rate, jnp.maximum(new_speed, 0.5)),
+    heading = road_heading - jnp.clip(fastmath.atan2(d_rate, jnp.maximum(new_speed, 0.5)),
                                       -MAX_YAW_OFFSET, MAX_YAW_OFFSET)
 
     def keep(new, old):

@@ -12,6 +12,7 @@ import math
 from typing import Any
 
 import jax
+import jax.numpy as jnp
 from flax import struct
 
 from envs.safedrive import generator
@@ -358,5 +359,18 @@ class State:
 
 
 def road_of(maps: RoadMap, map_index: jax.Array) -> RoadMap:
-    """The map(s) ``map_index`` (int, or an array for a batch) of a map bank ``maps``."""
+    """The map(s) ``map_index`` (int, or an array for a batch) of a map bank ``maps``: a
+    complete copy, for tools that draw, store or inspect maps."""
     return jax.tree_util.tree_map(lambda x: x[map_index], maps)
+
+
+def road_view(maps: RoadMap, map_index: jax.Array) -> RoadMap:
+    """The map ``map_index`` (a scalar; vmap it for a batch) of a map bank ``maps`` for the
+    env's own steps: the per-segment fields are gathered, the junction conflict table stays in
+    the bank (``RoadMap.junction_row`` = ``map_index``; read it with
+    ``road.junction_clear_at``). Gathering that (J, J) table would copy ~80 kB per env and
+    step on full-vocabulary maps."""
+    rows = {f.name: getattr(maps, f.name)[map_index] for f in dataclasses.fields(maps)
+            if f.name not in ("junction_clear", "junction_row")}
+    return RoadMap(**rows, junction_clear=maps.junction_clear,
+                   junction_row=jnp.asarray(map_index, jnp.int32))
