@@ -181,6 +181,8 @@ def test_hand_built_maps_get_chain_values_for_the_new_fields():
     np.testing.assert_array_equal(rmap.spawnable, [False, True, True, False])
     np.testing.assert_array_equal(rmap.block_sockets, [[0, -1, -1], [2, -1, -1]])
     np.testing.assert_array_equal(rmap.seg_kind, [0, 0, 0, -1])
+    # The list __post_init__ checks before filling in is exactly the set of defaulted fields.
+    assert set(road._chain_defaults(rmap)) == set(road._CHAIN_DEFAULTED)
     # Survives jit and tree_map unchanged.
     again = jax.jit(lambda r: r)(rmap)
     for name in vars(rmap):

@@ -342,9 +342,10 @@ def _junction_rules(road, plan, traffic, own_pos, dist_to_next, occupied, reques
     ``junction_lanes``' ``occupied`` and ``request``) and the ego on overlapping junction
     segments taken in.
 
-    Only the ``JUNCTION_CARS`` cars that matter most take part (occupants of junction lanes
-    first, then requests by distance); a request left out waits, so a car never enters a
-    junction lane unchecked (with more occupants than that, every request waits)."""
+    Only the ``JUNCTION_CARS`` cars that matter most take part in the reservation (occupants
+    of junction lanes first, then requests by distance); a request left out waits, so a car
+    never enters a junction lane unchecked (with more occupants than that, every request
+    waits). The check for the ego in a car's path covers every car."""
     K = plan.seg.shape[0]
     J = min(JUNCTION_CARS, K)
     score = jnp.where(occupied >= 0, -1.0, jnp.where(request >= 0, dist_to_next, jnp.inf))
@@ -359,10 +360,9 @@ def _junction_rules(road, plan, traffic, own_pos, dist_to_next, occupied, reques
     ego_lane_id = jnp.where((ego_seg >= 0) & (ego_first >= 0), ego_first + ego_lane, -1)
     rear_s = traffic.s - half_length / plan.scale[:, 1]
     brake = jnp.maximum(brake, 0.5)
-    speed = traffic.speed
     wait = junction_wait(
         road, occupied[sel], request[sel], rear_s[sel],
-        dist_to_next[sel], half_length[sel], speed[sel], brake[sel],
+        dist_to_next[sel], half_length[sel], traffic.speed[sel], brake[sel],
         follows[sel][:, sel], ego_lane_id, ego_s - 0.5 * ego_length,
         follows[sel, -1])  # the ego is the last obstacle
     # Back to slots, +inf off the selection: a one-hot min (cheaper than a scatter).
