@@ -13,8 +13,9 @@ Usage::
 3. Every trace is replayed open loop from rest at its first pose, and the per-trace RMS errors
    are printed as a Markdown table (speed m/s, heading rad, position m in the start frame).
 
-Without ``--traces`` the file is looked for in the ``shared/calibration`` folder beside the
-repository.
+Without ``--traces`` the traces vendored in the repository are used
+(``tests/data/metadrive/metadrive_ego_traces.npz``; ``tests/data/metadrive/README.md`` describes
+them).
 """
 from __future__ import annotations
 
@@ -29,7 +30,7 @@ import numpy as np
 from envs.safedrive import dynamics as dyn
 
 REPO = Path(__file__).resolve().parents[1]
-DEFAULT_TRACES = REPO.parent / "shared" / "calibration" / "metadrive_ego_traces.npz"
+DEFAULT_TRACES = REPO / "tests" / "data" / "metadrive" / "metadrive_ego_traces.npz"
 
 # Parameters fitted in step 2, each optimised as log(value) (they are all positive) except the
 # understeer gradient, which is optimised as is.

@@ -72,8 +72,10 @@ def _kinematics(x, y, heading, speed) -> dyn.Kinematics:
 
 
 @pytest.fixture(scope="module")
-def traces(shared_dir):
-    data = np.load(shared_dir / "calibration" / "metadrive_ego_traces.npz")
+def traces(metadrive_data):
+    path = metadrive_data / "metadrive_ego_traces.npz"
+    assert path.is_file(), f"{path} is missing (it is part of the repository)"
+    data = np.load(path)
     out: dict[str, dict[str, np.ndarray]] = {}
     for key in data.files:
         name, field = key.split("/", 1)

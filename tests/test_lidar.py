@@ -311,10 +311,9 @@ def metadrive_objects_to_slots(objects: np.ndarray) -> tuple:
 
 
 @pytest.fixture(scope="module")
-def metadrive_scenes(shared_dir):
-    path = shared_dir / "calibration" / "metadrive_lidar_scenes.npz"
-    if not path.is_file():
-        pytest.skip(f"{path.name} is not in the shared calibration folder")
+def metadrive_scenes(metadrive_data):
+    path = metadrive_data / "metadrive_lidar_scenes.npz"
+    assert path.is_file(), f"{path} is missing (it is part of the repository)"
     with np.load(path) as data:
         return {key: data[key] for key in ("ego", "objects", "lidar")}
 

@@ -10,8 +10,8 @@ lane's outer edge. Otherwise either a broken-down car (random type, static) with
 triangle 10 m behind it, or a barrier, each equally likely, at a lane centre: the rightmost lane
 with probability 1/2, else one of the others; on a random one of the block's accident roads, in
 that road's second half. The barrier is 0.6 m along the lane and 2.0 m across it, the footprint
-MetaDrive's recorded lidar scenes show (the calibration data in ``shared/``; MetaDrive's class
-constants say 2.0 x 0.3).
+MetaDrive's recorded lidar scenes show (``tests/data/metadrive/metadrive_lidar_scenes.npz``;
+MetaDrive's class constants say 2.0 x 0.3).
 
 Traffic (``TrafficManager``, Trigger mode): every spawn road of a block after the first
 (``RoadMap.spawnable``) has slots every 10 m on its lanes, except a lane holding its block's
