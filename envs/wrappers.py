@@ -1,18 +1,29 @@
-"""Batched stepping with auto-reset that does not pay a full reset on every step.
+"""Batched stepping with auto-reset at a bounded cost per step, however many envs end.
 
-``jax.lax.cond`` under ``vmap`` turns into ``select`` and runs both branches, so the usual
-per-env auto-reset (gymnax, Jumanji) costs one reset per env per step. Here the batch is stepped
-under ``vmap`` and only the envs that ended are reset: at most ``reset_slots`` of them are
-gathered, reset and scattered back. When more envs end in one step than there are slots, a
-batch-level ``lax.cond`` (not under ``vmap``, so only one branch runs) resets the whole batch and
-keeps the fresh state where an env ended.
+Design: **a cached next start per env, refreshed off the critical path.** Each env holds the first
+state of its next episode, computed ahead of time. An env that ends swaps it in (a select, no
+reset work on that step) and marks its cache stale. Every step then refreshes at most a fixed
+number of stale caches: the stale envs are gathered (``jnp.nonzero`` with a static size), reset
+and scattered back. A batch-level ``lax.switch`` picks the number: none when no cache is stale,
+``small_slots`` when few are, ``large_slots`` otherwise. Under ``vmap`` (a sweep) the switch
+becomes a select and runs all three branches: still a bounded ``small_slots + large_slots``
+resets per step, never a full-batch reset.
 
-Each env is reset from its own state key, so the result does not depend on which branch ran, on
-the batch size or on the env's position in the batch: env ``i`` of a batch follows exactly the
-trajectory it would follow alone.
+Why this design (and not a shared pool or Craftax's shared optimistic resets):
 
-Caveat: if the whole wrapper is itself vmapped (a sweep over seeds), the batch-level cond becomes a
-select again and both branches run; results stay identical, only the cost grows.
+* **Per-env keys.** The start of episode ``e`` of env ``i`` is ``env.reset(start_key(base_i, e))``
+  with ``base_i`` that env's own key, whenever it is computed. So env ``i`` of a batch follows the
+  trajectory it follows alone, at any batch size or position, and sharding the batch over devices
+  cannot change it.
+* **No correlation, same distributions.** Every episode start is a fresh ``env.reset`` of its own
+  key: no two envs (or two episodes of one env) share a start, and maps and scenes are drawn
+  exactly as ``env.reset`` draws them.
+* **The one relaxation.** When an env ends while its cache is still stale (it ended again before
+  the refresh reached it: more ends than ``large_slots`` per step for a while, or two ends within
+  one or two steps) its cache runs dry: it restarts from the start it last used (a repeat of its
+  own current episode's start), and ``BatchState.repeats`` counts it. Only then can the batch
+  around an env change that env's episodes.
+* **Determinism.** Everything is a pure function of the reset key.
 """
 from __future__ import annotations
 
@@ -21,48 +32,87 @@ from typing import Any
 
 import jax
 import jax.numpy as jnp
+from flax import struct
 
 from envs.core import Environment, TimeStep
 
 
-def _where_done(done: jax.Array, new: Any, old: Any) -> Any:
+def _where(mask: jax.Array, new: Any, old: Any) -> Any:
+    """``new`` where ``mask`` (B,) holds, else ``old``; leaf by leaf, leading axis B."""
+
     def pick(n, o):
-        mask = done.reshape(done.shape + (1,) * (n.ndim - 1))
-        return jnp.where(mask, n, o)
+        return jnp.where(mask.reshape(mask.shape + (1,) * (n.ndim - 1)), n, o)
 
     return jax.tree_util.tree_map(pick, new, old)
+
+
+def start_key(base_key: jax.Array, episode: jax.Array) -> jax.Array:
+    """Reset key of episode ``episode`` (1, 2, ...) of the env with ``base_key``; episode 0 is
+    reset from the env's own reset key."""
+    return jax.random.fold_in(base_key, episode)
+
+
+@struct.dataclass
+class BatchState:
+    """The batch between steps; every field has leading axis B.
+
+    Attributes:
+      env: the env states.
+      next_start: the cached first state of each env's next episode.
+      next_obs: (B, D) its observation.
+      next_ready: (B,) bool, ``next_start`` is the start of episode ``episode + 1`` (fresh);
+        False once used and until refreshed (stale).
+      episode: (B,) int32, index of each env's current episode (0 for the first).
+      base_key: (B,) PRNG keys the episode starts are keyed from.
+      repeats: (B,) int32, episodes that started from a repeated start (the cache was dry).
+    """
+
+    env: Any
+    next_start: Any
+    next_obs: jax.Array
+    next_ready: jax.Array
+    episode: jax.Array
+    base_key: jax.Array
+    repeats: jax.Array
 
 
 class AutoResetBatch:
     """``num_envs`` copies of ``env`` stepped together; envs that end start a new episode.
 
     Args:
-      env: an ``Environment`` whose state has a ``key`` field (the env's own PRNG key).
+      env: any ``Environment``.
       num_envs: batch size B (static).
-      reset_slots: how many envs may be reset per step on the cheap path; defaults to
-        ``ceil(B / 128)`` (32 at 4096 envs: episodes last tens to hundreds of steps, so a step
-        ends far fewer envs, and every slot costs a reset whenever any env ends). More ends than
-        that in one step take the full-batch path.
+      large_slots: stale caches refreshed per step when more than ``small_slots`` are stale;
+        defaults to ``ceil(B / 16)``: it keeps up with B/16 episode ends per step (episodes
+        averaging 16 steps), far shorter than any real training phase's.
+      small_slots: refreshed per step when only a few are stale; defaults to
+        ``ceil(B / 128)`` (at most ``large_slots``).
 
-    ``reset(key, params)`` returns batched states and timesteps (leading axis B);
-    ``step(states, actions (B, action_size), params)`` returns the same. In the returned timestep,
-    ``obs`` is the first observation of the new episode where one ended and ``final_obs`` the
-    observation the old episode ended in; reward, cost, flags and ``info`` describe the step that
-    was taken (the old episode's last step).
+    ``reset(key, params)`` returns a ``BatchState`` and the batched timesteps (leading axis B);
+    ``step(batch_state, actions (B, action_size), params)`` returns the same. In the returned
+    timestep, ``obs`` is the first observation of the new episode where one ended and
+    ``final_obs`` the observation the old episode ended in; reward, cost, flags and ``info``
+    describe the step that was taken (the old episode's last step).
     """
 
-    def __init__(self, env: Environment, num_envs: int, reset_slots: int | None = None):
-        if not isinstance(num_envs, int) or num_envs < 1:
+    def __init__(self, env: Environment, num_envs: int, large_slots: int | None = None,
+                 small_slots: int | None = None):
+        if not isinstance(num_envs, int) or isinstance(num_envs, bool) or num_envs < 1:
             raise ValueError(f"num_envs must be an integer >= 1, got {num_envs!r}")
-        if reset_slots is None:
-            reset_slots = max(1, math.ceil(num_envs / 128))
-        if not isinstance(reset_slots, int) or not 1 <= reset_slots <= num_envs:
+        if large_slots is None:
+            large_slots = max(1, math.ceil(num_envs / 16))
+        if not isinstance(large_slots, int) or not 1 <= large_slots <= num_envs:
             raise ValueError(
-                f"reset_slots must be an integer in [1, num_envs={num_envs}], got {reset_slots!r}"
-            )
+                f"large_slots must be an integer in [1, num_envs={num_envs}], got {large_slots!r}")
+        if small_slots is None:
+            small_slots = min(large_slots, max(1, math.ceil(num_envs / 128)))
+        if not isinstance(small_slots, int) or not 1 <= small_slots <= large_slots:
+            raise ValueError(f"small_slots must be an integer in [1, large_slots={large_slots}], "
+                             f"got {small_slots!r}")
         self.env = env
         self.num_envs = num_envs
-        self.reset_slots = reset_slots
+        self.large_slots = large_slots
+        self.small_slots = small_slots
         self.observation_size = env.observation_size
         self.action_size = env.action_size
 
@@ -70,31 +120,54 @@ class AutoResetBatch:
     def default_params(self):
         return self.env.default_params
 
-    def reset(self, key: jax.Array, params) -> tuple[Any, TimeStep]:
-        keys = jax.random.split(key, self.num_envs)
-        return jax.vmap(self.env.reset, in_axes=(0, None))(keys, params)
+    def reset(self, key: jax.Array, params) -> tuple[BatchState, TimeStep]:
+        """Env ``i`` starts from ``env.reset(split(key, B)[i])``."""
+        return self.reset_from_keys(jax.random.split(key, self.num_envs), params)
 
-    def step(self, states: Any, actions: jax.Array, params) -> tuple[Any, TimeStep]:
-        states, ts = jax.vmap(self.env.step, in_axes=(0, 0, None))(states, actions, params)
+    def reset_from_keys(self, keys: jax.Array, params) -> tuple[BatchState, TimeStep]:
+        """Env ``i`` starts from ``env.reset(keys[i])`` and keys its later episodes from it."""
+        reset = jax.vmap(self.env.reset, in_axes=(0, None))
+        states, ts = reset(keys, params)
+        base = jax.vmap(jax.random.fold_in, in_axes=(0, None))(keys, 0x5EED)
+        first = jnp.ones((self.num_envs,), jnp.int32)
+        next_start, next_ts = reset(jax.vmap(start_key)(base, first), params)
+        zeros = jnp.zeros((self.num_envs,), jnp.int32)
+        batch = BatchState(env=states, next_start=next_start, next_obs=next_ts.obs,
+                           next_ready=jnp.ones((self.num_envs,), bool), episode=zeros,
+                           base_key=base, repeats=zeros)
+        return batch, ts
+
+    def step(self, batch: BatchState, actions: jax.Array, params) -> tuple[BatchState, TimeStep]:
+        states, ts = jax.vmap(self.env.step, in_axes=(0, 0, None))(batch.env, actions, params)
         done = ts.done
-        num_done = jnp.sum(done.astype(jnp.int32))
+        fresh = done & batch.next_ready
+        batch = batch.replace(
+            env=_where(done, batch.next_start, states),
+            next_ready=batch.next_ready & ~done,
+            episode=batch.episode + fresh.astype(jnp.int32),
+            repeats=batch.repeats + (done & ~batch.next_ready).astype(jnp.int32),
+        )
+        obs = _where(done, batch.next_obs, ts.obs)
+        return self.refresh(batch, params), ts.replace(obs=obs, final_obs=ts.obs)
 
-        def reset_few(_):
-            idx = jnp.nonzero(done, size=self.reset_slots, fill_value=self.num_envs)[0]
-            keys = states.key[jnp.minimum(idx, self.num_envs - 1)]
-            fresh_states, fresh_ts = jax.vmap(self.env.reset, in_axes=(0, None))(keys, params)
-            scatter = lambda cur, new: cur.at[idx].set(new, mode="drop")
-            new_states = jax.tree_util.tree_map(scatter, states, fresh_states)
-            new_obs = ts.obs.at[idx].set(fresh_ts.obs, mode="drop")
-            return new_states, new_obs
+    def refresh(self, batch: BatchState, params) -> BatchState:
+        """Refresh up to ``large_slots`` stale caches (a bounded number of resets)."""
+        stale = ~batch.next_ready
+        num_stale = jnp.sum(stale.astype(jnp.int32))
 
-        def reset_all(_):
-            fresh_states, fresh_ts = jax.vmap(self.env.reset, in_axes=(0, None))(states.key, params)
-            return _where_done(done, fresh_states, states), _where_done(done, fresh_ts.obs, ts.obs)
+        def refresh_some(slots: int):
+            def run(b: BatchState) -> BatchState:
+                idx = jnp.nonzero(stale, size=slots, fill_value=self.num_envs)[0]
+                safe = jnp.minimum(idx, self.num_envs - 1)
+                keys = jax.vmap(start_key)(b.base_key[safe], b.episode[safe] + 1)
+                starts, start_ts = jax.vmap(self.env.reset, in_axes=(0, None))(keys, params)
+                put = lambda cur, new: cur.at[idx].set(new, mode="drop")  # noqa: E731
+                return b.replace(
+                    next_start=jax.tree_util.tree_map(put, b.next_start, starts),
+                    next_obs=put(b.next_obs, start_ts.obs),
+                    next_ready=b.next_ready.at[idx].set(True, mode="drop"))
+            return run
 
-        def reset_none(_):
-            return states, ts.obs
-
-        branch = jnp.where(num_done == 0, 0, jnp.where(num_done <= self.reset_slots, 1, 2))
-        new_states, new_obs = jax.lax.switch(branch, (reset_none, reset_few, reset_all), None)
-        return new_states, ts.replace(obs=new_obs, final_obs=ts.obs)
+        branch = jnp.where(num_stale == 0, 0, jnp.where(num_stale <= self.small_slots, 1, 2))
+        branches = (lambda b: b, refresh_some(self.small_slots), refresh_some(self.large_slots))
+        return jax.lax.switch(branch, branches, batch)

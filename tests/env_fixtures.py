@@ -93,12 +93,15 @@ rollout_ctrl = jax.jit(jax.vmap(_rollout_ctrl, in_axes=(0, 0, 0, None)))
 
 
 @functools.lru_cache(maxsize=None)
-def auto_batch_fn(num_envs: int):
-    """``(AutoResetBatch(ENV, num_envs), run)`` with ``run(states, actions (T, B, 2), params)``
-    a jitted scan of the wrapper's ``step`` returning (final states, timesteps (T, B, ...))."""
-    batch = envs.AutoResetBatch(ENV, num_envs)
+def auto_batch_fn(num_envs: int, large_slots: int | None = None):
+    """``(AutoResetBatch(ENV, num_envs, large_slots), run)`` with ``run(keys (B,), actions
+    (T, B, 2), params)`` a jitted reset from the per-env keys plus a scan of the wrapper's
+    ``step``, returning (final batch state, timesteps (T, B, ...))."""
+    batch = envs.AutoResetBatch(ENV, num_envs, large_slots=large_slots)
 
-    def run(states, actions, p):
+    def run(env_keys, actions, p):
+        states, _ = batch.reset_from_keys(env_keys, p)
+
         def body(st, a):
             st, ts = batch.step(st, a, p)
             return st, ts

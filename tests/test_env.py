@@ -19,6 +19,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import envs
+import envs.wrappers
 from envs.safedrive import controllers, observation, reward
 from envs.safedrive.types import FEASIBLE, INFEASIBLE, EnvConfig
 
@@ -282,32 +283,31 @@ def test_params_overrides_keep_the_default_dtypes():
 
 # ------------------------------------------------------------------------------ auto-reset
 def auto_reference(k, actions, p):
-    """One env alone, stepped with step1 and reset from its own state key when done."""
+    """One env alone, stepped with step1; its episode e >= 1 starts from
+    ``reset(start_key(base_key, e))``, the wrapper's per-env keying."""
     state, _ = reset1(k, p)
+    base = jax.random.fold_in(k, AUTO_BASE_SALT)
+    episode = 0
     out = []
     for a in actions:
         state, ts = step1(state, a, p)
         final_obs = ts.obs
         if bool(ts.terminated | ts.truncated):
-            state, fresh = reset1(state.key, p)
+            episode += 1
+            state, fresh = reset1(envs.wrappers.start_key(base, episode), p)
             out.append((ts, fresh.obs, final_obs))
         else:
             out.append((ts, ts.obs, final_obs))
     return out
 
 
-def _auto_run(key_list, actions, p):
-    batch, run = auto_batch_fn(len(key_list))
-    # batch.reset(key) is vmap(reset) over split(key, B): build the same states from explicit
-    # keys with the shared reset_batch compile.
-    padded = jnp.concatenate([jax.random.key_data(jnp.stack(key_list)),
-                              jax.random.key_data(keys(999, RESET_BATCH - len(key_list)))])
-    states, _ = reset_batch(jax.random.wrap_key_data(padded), p)
-    states = tree_index(states, jnp.arange(len(key_list)))
-    return run(states, actions, p)
-
-
+AUTO_BASE_SALT = 0x5EED
 AUTO_PARAMS = dict(horizon=12)
+
+
+def _auto_run(key_list, actions, p, large_slots=None):
+    _, run = auto_batch_fn(len(key_list), large_slots)
+    return run(jnp.stack(key_list), actions, p)
 
 
 @pytest.fixture(scope="module")
@@ -320,19 +320,20 @@ def auto_case():
     actions = actions.at[:, 0].set(jnp.array([0.6, 1.0]))  # envs 0 and 1 leave the road
     actions = actions.at[:, 1].set(jnp.array([-0.6, 1.0]))
     actions = actions.at[3, 2].set(jnp.array([jnp.nan, jnp.inf]))
-    final, ts = _auto_run(env_keys, actions, p)
-    return p, env_keys, actions, to_numpy(ts)
+    # Enough refresh slots that no cache runs dry: every episode start is a fresh reset.
+    final, ts = _auto_run(env_keys, actions, p, large_slots=AUTO_BATCH)
+    return p, env_keys, actions, to_numpy(ts), to_numpy(final)
 
 
 def test_auto_reset_batch_env_follows_its_trajectory_alone(auto_case):
-    p, env_keys, actions, ts = auto_case
+    p, env_keys, actions, ts, final = auto_case
     done = ts.terminated | ts.truncated
     num_done = done.sum(axis=1)
-    # Both reset paths ran: few envs ending (gather/scatter) and more than the slots (all).
-    batch, _ = auto_batch_fn(AUTO_BATCH)
-    assert (num_done > 0).any() and (num_done <= batch.reset_slots).any()
-    assert (num_done > batch.reset_slots).any()
+    # Steps with one end (the small refresh) and with many (the large one).
+    assert (num_done == 1).any() and (num_done > 1).any()
     assert (ts.terminated.any()) and (ts.truncated.any())
+    assert (final.repeats == 0).all()
+    np.testing.assert_array_equal(final.episode, done.sum(axis=0))
     for i in range(AUTO_BATCH):
         ref = auto_reference(env_keys[i], actions[:, i], p)
         for t, (rts, obs_next, final_obs) in enumerate(ref):
@@ -347,7 +348,7 @@ def test_auto_reset_batch_env_follows_its_trajectory_alone(auto_case):
 
 
 def test_auto_reset_obs_after_an_end_is_a_fresh_episode(auto_case):
-    p, env_keys, actions, ts = auto_case
+    p, env_keys, actions, ts, _ = auto_case
     done = ts.terminated | ts.truncated
     ends = np.argwhere(done)
     assert len(ends) >= AUTO_BATCH
@@ -365,10 +366,38 @@ def test_auto_reset_obs_after_an_end_is_a_fresh_episode(auto_case):
     assert (ts.info.step <= AUTO_PARAMS["horizon"]).all()
 
 
+def test_auto_reset_starts_are_never_shared(auto_case):
+    """No two episodes (of one env or of two) start alike: each start is its own reset. The
+    trajectory test shows the batch starts episode e of env i from exactly
+    ``reset(start_key(base_i, e))``; here every such start of the run differs from every other
+    in its random draws (the ego's engine force, the parked traffic)."""
+    p, env_keys, actions, ts, final = auto_case
+    draws = []
+    for i, k in enumerate(env_keys):
+        base = jax.random.fold_in(k, AUTO_BASE_SALT)
+        starts = [reset1(k, p)[0]] + [reset1(envs.wrappers.start_key(base, e), p)[0]
+                                      for e in range(1, int(final.episode[i]) + 1)]
+        draws += [np.concatenate([np.ravel(st.ego.spec.max_accel),
+                                  np.ravel(st.traffic.xy)]) for st in starts]
+    assert len(draws) == AUTO_BATCH + int(final.episode.sum())
+    for a in range(len(draws)):
+        for b in range(a):
+            assert not np.array_equal(draws[a], draws[b]), (a, b)
+
+
+def test_auto_reset_is_deterministic(auto_case):
+    p, env_keys, actions, ts, _ = auto_case
+    _, again = _auto_run(env_keys, actions, p, large_slots=AUTO_BATCH)
+    again = to_numpy(again)
+    np.testing.assert_array_equal(again.obs, ts.obs)
+    np.testing.assert_array_equal(again.reward, ts.reward)
+
+
 def test_auto_reset_does_not_depend_on_the_position_in_the_batch(auto_case):
-    p, env_keys, actions, ts = auto_case
+    p, env_keys, actions, ts, _ = auto_case
     perm = np.array([5, 2, 7, 0, 1, 6, 3, 4])
-    _, ts_perm = _auto_run([env_keys[j] for j in perm], actions[:, perm], p)
+    _, ts_perm = _auto_run([env_keys[j] for j in perm], actions[:, perm], p,
+                           large_slots=AUTO_BATCH)
     ts_perm = to_numpy(ts_perm)
     for pos, j in enumerate(perm):
         np.testing.assert_allclose(ts_perm.obs[:, pos], ts.obs[:, j], atol=1e-5)
@@ -377,18 +406,28 @@ def test_auto_reset_does_not_depend_on_the_position_in_the_batch(auto_case):
         np.testing.assert_array_equal(ts_perm.cost[:, pos], ts.cost[:, j])
 
 
-@pytest.mark.slow
-def test_auto_reset_env_follows_its_trajectory_in_a_batch_of_another_size(auto_case):
-    p, env_keys, actions, ts = auto_case
-    n = 17  # two reset slots
-    more = env_keys + list(keys(302, n - AUTO_BATCH))
-    extra = jax.random.uniform(jax.random.key(303), (OPEN_STEPS, n - AUTO_BATCH, 2), minval=-1.0,
-                               maxval=1.0)
-    _, ts17 = _auto_run(more, jnp.concatenate([actions, extra], axis=1), p)
-    ts17 = to_numpy(ts17)
-    np.testing.assert_allclose(ts17.obs[:, :AUTO_BATCH], ts.obs, atol=1e-5)
-    np.testing.assert_allclose(ts17.final_obs[:, :AUTO_BATCH], ts.final_obs, atol=1e-5)
-    np.testing.assert_array_equal(ts17.terminated[:, :AUTO_BATCH], ts.terminated)
+def test_auto_reset_every_env_ending_on_every_step():
+    """Horizon 1: all 8 envs end on every step while one cache is refreshed per step. The batch
+    keeps stepping; the dry caches restart their env's last start and are counted."""
+    p = params(horizon=1)
+    env_keys = list(keys(310, AUTO_BATCH))
+    actions = jnp.tile(jnp.array([0.0, 1.0]), (OPEN_STEPS, AUTO_BATCH, 1))
+    final, ts = _auto_run(env_keys, actions, p, large_slots=1)
+    ts, final = to_numpy(ts), to_numpy(final)
+    assert ts.truncated.all() and (ts.info.step == 1).all()
+    # Every step's new obs is a first observation (at rest), fresh or repeated.
+    np.testing.assert_allclose(ts.obs[:, :, 3], 1.0 / 81.0, atol=1e-6)
+    # One fresh start per step after the first (the initial caches were all fresh), so of
+    # T * B ends, B + (T - 1) took a fresh start and the rest repeated one.
+    T, B = OPEN_STEPS, AUTO_BATCH
+    assert final.episode.sum() == B + (T - 1)
+    assert final.repeats.sum() == T * B - (B + (T - 1))
+    # A repeat restarts the env's previous start: the obs equals that env's one before.
+    for t in range(1, T):
+        for i in range(B):
+            if np.array_equal(ts.obs[t, i], ts.obs[t - 1, i]):
+                continue
+            assert any(not np.array_equal(ts.obs[t, i], ts.obs[u, i]) for u in range(t))
 
 
 # ------------------------------------------------------------------------- the lane keeper
@@ -617,18 +656,34 @@ def test_full_throttle_straight_into_a_placed_obstacle(what):
     assert ts.info.min_ttc[t - 1] <= 1.0 and ts.info.feasibility[t - 1] == INFEASIBLE
     assert ts.info.min_ttc[0] > 1.0
     np.testing.assert_array_equal(ts.cost[crash], 1.0)
-    if what == "cone":
-        # A cone is knocked away (MetaDrive pushes it; its cost comes once): it leaves the
-        # scene, the lidar stops seeing it and the ego drives on.
-        assert crash.sum() == 1 and (ts.cost[t + 1:] == 0.0).all()
-        assert not states.objects.circle_valid[t:].any() and states.objects.circle_valid[t - 1, 0]
-        assert (ts.obs[t:, 19] == 1.0).all() and ts.obs[t - 1, 19] < 0.1
-        assert along.max() > 11.0 and ts.info.speed_kmh[t] > 20.0
+    # Nothing bounces back: the ego never moves backwards along its heading.
+    assert (np.diff(along) >= -1e-5).all()
+    speed = ts.info.speed_kmh
+    if what == "broken car":
+        # An inelastic hit on a standing 1230 kg car: the ego keeps m_e / (m_e + m_c) of its
+        # speed (MetaDrive's recorded hits on a 1200 kg car: 0.41-0.46), and shoves the car
+        # ahead instead of stopping dead against it.
+        ratio = 1100.0 / (1100.0 + 1230.0)
+        assert 0.4 < speed[t] / speed[t - 1] < 0.55
+        np.testing.assert_allclose(speed[t] / speed[t - 1], ratio, rtol=0.1)
+        box = states.objects.box_xy[:, 0]  # (T, 2): the placed car
+        heading = states.ego.kin.heading[0]
+        moved = ((box[t:] - box[t - 1]) @ np.array([math.cos(heading), math.sin(heading)]))
+        assert moved[-1] > 1.0 and (np.diff(moved) >= -1e-5).all()
+        assert along.max() > 11.0 - 4.6  # the ego follows the car it pushes
     else:
-        # Solid: the ego stops and never passes through; contact repeats while it pushes on.
-        assert ts.info.speed_kmh[t] == 0.0
-        assert crash[t:].sum() >= 2
-        assert along.max() < 11.0
+        # Light objects (MetaDrive: a 2 kg cone, a 10 kg barrier) do not stop the ego: it drives
+        # through, at full throttle, and pays cost on each of the consecutive steps of overlap;
+        # the object stays where it is (and in the lidar scan).
+        assert (np.diff(speed[t - 1:t + 3]) > 0).all()
+        assert crash[t:t + 2].all() and crash.sum() >= 2
+        run = np.flatnonzero(crash)
+        np.testing.assert_array_equal(run, np.arange(run[0], run[0] + len(run)))
+        assert along.max() > 12.0  # past the object (a solid one held it short of 11 m)
+        if what == "cone":
+            assert states.objects.circle_valid[:, 0].all()
+        else:
+            assert states.objects.box_valid[:, 0].all()
 
 
 def test_out_of_road_costs_1_gives_minus_5_and_terminates():

@@ -229,6 +229,11 @@ def _spec_from_kind(kind: jax.Array, engine_force: jax.Array, brake_force: jax.A
     )
 
 
+def vehicle_mass(spec: VehicleSpec) -> jax.Array:
+    """Mass of each vehicle of ``spec`` (kg), by kind (MetaDrive's vehicle classes)."""
+    return jnp.asarray(_MASS, jnp.float32)[spec.kind]
+
+
 def ego_spec(
     shape: tuple[int, ...] = (),
     engine_force: float = EGO_ENGINE_FORCE,

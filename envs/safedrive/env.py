@@ -31,6 +31,9 @@ from envs.safedrive.types import (OBS_SIZE, EgoState, EnvConfig, EnvParams, Info
                                   road_of, road_view, validate_params)
 
 SPAWN_LONGITUDE = 5.0
+#: Mass of a broken-down car (kg): the mean of MetaDrive's traffic mix (S/M/L/XL: 800, 1200, 1300,
+#: 1600 kg with probabilities 0.2, 0.3, 0.3, 0.2).
+BROKEN_CAR_MASS = 1230.0
 ARRIVE_WINDOW = 5.0
 
 
@@ -175,17 +178,35 @@ class SafeDriveEnv(Environment[State, EnvParams]):
             state.step,
             junctions=c.junctions)
 
-        crash_vehicle, hit_solid_object, hit_circle = self._collisions(kin, ego.spec, cars,
-                                                                        state.objects)
-        crash_object = hit_solid_object | jnp.any(hit_circle)
-        # Deterministic contact response. Cars, broken-down cars and barriers are solid: the ego
-        # stays where it was, stopped. Cones and warning triangles are knocked away: they leave
-        # the scene and the ego drives on (MetaDrive pushes these light objects aside).
-        objects = state.objects.replace(circle_valid=state.objects.circle_valid & ~hit_circle)
-        crashed = crash_vehicle | hit_solid_object
+        hit_car, hit_box, hit_circle = self._contacts(kin, ego.spec, cars, state.objects)
+        hit_box_car = hit_box & state.objects.box_is_vehicle
+        crash_vehicle = jnp.any(hit_car) | jnp.any(hit_box_car)
+        crash_object = jnp.any(hit_box & ~state.objects.box_is_vehicle) | jnp.any(hit_circle)
+        # Contact response, after MetaDrive's recorded contacts (tests/data/metadrive/contacts.npz):
+        # cones, warning triangles and barriers (2-10 kg bodies in MetaDrive) barely slow the ego
+        # and do not move: it drives through them, paying cost on every step of overlap. A car
+        # (traffic or broken down) takes an inelastic hit: the ego keeps the common speed
+        # (m_e v_e + sum m_c v_c) / (m_e + sum m_c) and is held at its last pose (its steering
+        # goes on, so it can turn away); a traffic car is shoved to at least that speed, a
+        # broken-down car is pushed ahead by the ego's attempted move. Nothing bounces back.
         old = ego.kin
-        kin = jax.tree_util.tree_map(lambda n, o: jnp.where(crashed, o, n), kin, old)
-        kin = kin.replace(speed=jnp.where(crashed, 0.0, kin.speed))
+        car_mass = dynamics.vehicle_mass(cars.spec)
+        car_along = jnp.maximum(cars.speed * jnp.cos(cars.heading - kin.heading), 0.0)
+        ego_mass = dynamics.vehicle_mass(ego.spec)
+        struck_mass = (jnp.sum(jnp.where(hit_car, car_mass, 0.0))
+                       + jnp.sum(jnp.where(hit_box_car, BROKEN_CAR_MASS, 0.0)))
+        momentum = ego_mass * kin.speed + jnp.sum(jnp.where(hit_car, car_mass * car_along, 0.0))
+        common_speed = jnp.minimum(kin.speed, momentum / (ego_mass + struck_mass))
+        crashed = crash_vehicle
+        held = jax.tree_util.tree_map(lambda n, o: jnp.where(crashed, o, n), kin, old)
+        kin = held.replace(speed=jnp.where(crashed, common_speed, kin.speed), steer=kin.steer,
+                           curvature=kin.curvature)
+        cars = cars.replace(speed=jnp.where(hit_car, jnp.maximum(cars.speed, common_speed),
+                                            cars.speed))
+        attempted = new_xy - jnp.stack([old.x, old.y])
+        objects = state.objects.replace(
+            box_xy=state.objects.box_xy + jnp.where(hit_box_car[:, None], attempted[None, :], 0.0),
+            box_s=state.objects.box_s + jnp.where(hit_box_car, jnp.linalg.norm(attempted), 0.0))
         seg = jnp.where(crashed, ego.seg, loc.seg)
         s = jnp.where(crashed, ego.s, loc.s)
         d = jnp.where(crashed, ego.d, loc.d)
@@ -232,9 +253,9 @@ class SafeDriveEnv(Environment[State, EnvParams]):
 
     # ------------------------------------------------------------------ pieces
     @staticmethod
-    def _collisions(kin, spec, cars, objects):
-        """Contacts of the ego box at ``kin``: (crash_vehicle (), hit_solid_object () for a
-        barrier, hit_circle (NC,) for each cone or triangle)."""
+    def _contacts(kin, spec, cars, objects):
+        """Contacts of the ego box at ``kin``: (hit_car (K,) per traffic car, hit_box (NB,) per
+        broken-down car or barrier, hit_circle (NC,) per cone or triangle)."""
         centre = jnp.stack([kin.x, kin.y])
         hit_car = boxes_overlap(centre, kin.heading, spec.length, spec.width, cars.xy,
                                 cars.heading, cars.spec.length, cars.spec.width) & cars.valid
@@ -243,8 +264,7 @@ class SafeDriveEnv(Environment[State, EnvParams]):
                                 objects.box_width) & objects.box_valid
         hit_circle = box_circle_overlap(centre, kin.heading, spec.length, spec.width,
                                         objects.circle_xy, objects.circle_radius) & objects.circle_valid
-        crash_vehicle = jnp.any(hit_car) | jnp.any(hit_box & objects.box_is_vehicle)
-        return crash_vehicle, jnp.any(hit_box & ~objects.box_is_vehicle), hit_circle
+        return hit_car, hit_box, hit_circle
 
     @staticmethod
     def _touches_edge(road: RoadMap, seg, s, d, kin, spec):

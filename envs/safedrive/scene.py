@@ -176,14 +176,25 @@ def sample_accidents(key: jax.Array, road: RoadMap, config: EnvConfig, params: E
 
 def _near_static_object(objects: StaticObjects, xy: jax.Array) -> jax.Array:
     """Whether a car centred at each point ``xy`` (..., 2) could touch a static object
-    (bounding-circle test)."""
+    (bounding-circle test).
+
+    A scan over the objects, one pass over the points each: written as one broadcast over
+    (points, objects), XLA fused the slot geometry's trigonometry into every object's test and
+    made resets 4x slower.
+    """
     flat = xy.reshape(-1, 2)
     box_reach = 0.5 * jnp.hypot(objects.box_length, objects.box_width)
     obj_xy = jnp.concatenate([objects.box_xy, objects.circle_xy])
     obj_reach = jnp.concatenate([box_reach, objects.circle_radius]) + CAR_REACH
     obj_valid = jnp.concatenate([objects.box_valid, objects.circle_valid])
-    dist2 = jnp.sum((flat[:, None, :] - obj_xy[None, :, :]) ** 2, -1)
-    near = jnp.any(obj_valid[None, :] & (dist2 < obj_reach[None, :] ** 2), axis=1)
+    reach2 = jnp.where(obj_valid, obj_reach**2, -1.0)
+
+    def test(near, obj):
+        centre, r2 = obj
+        dist2 = (flat[:, 0] - centre[0]) ** 2 + (flat[:, 1] - centre[1]) ** 2
+        return near | (dist2 < r2), None
+
+    near, _ = jax.lax.scan(test, jnp.zeros(flat.shape[0], bool), (obj_xy, reach2))
     return near.reshape(xy.shape[:-1])
 
 
@@ -205,13 +216,18 @@ def sample_traffic(key: jax.Array, road: RoadMap, config: EnvConfig, params: Env
     slot_lane = jnp.broadcast_to(jnp.arange(nl)[None, :, None], (R, nl, M))
     slot_s = jnp.broadcast_to(SPAWN_GAP * (jnp.arange(M) + 0.5)[None, None, :], (R, nl, M))
     seg_block = jnp.where(road.valid & (road.block >= 1), road.block, 0)
-    slot_block = seg_block[slot_seg]
-    block_lane = accident_lane[jnp.maximum(slot_block - 1, 0)]
-    slot_ok = (spawn_road[slot_seg] & (slot_block >= 1) & (slot_lane < road.num_lanes[slot_seg])
+    # Per-row lookups gathered once per row (R,) and broadcast: gathering them per slot, and the
+    # reference line's trigonometry per lane, cost more than the rest of a reset.
+    row = rows[:, None, None]
+    row_block = seg_block[row]
+    slot_block = jnp.broadcast_to(row_block, (R, nl, M))
+    block_lane = accident_lane[jnp.maximum(row_block - 1, 0)]
+    slot_ok = (spawn_road[row] & (row_block >= 1) & (slot_lane < road.num_lanes[row])
                & (slot_lane != block_lane)
-               & (slot_s <= road.length[slot_seg] - 0.5 * SPAWN_GAP))
-    slot_d = _lane_centre(road, slot_seg, slot_lane)
-    slot_xy, slot_heading = frenet_to_world(road, slot_seg, slot_s, slot_d)
+               & (slot_s <= road.length[row] - 0.5 * SPAWN_GAP))
+    slot_d = (slot_lane.astype(jnp.float32) + 0.5) * road.lane_width[row]
+    slot_xy, slot_heading = frenet_to_world(road, row, slot_s[:1, :1, :], slot_d)
+    slot_heading = jnp.broadcast_to(slot_heading, (R, nl, M))
     slot_ok = slot_ok & ~_near_static_object(objects, slot_xy)
     # MetaDrive counts the length of every lane of the block's spawn roads, accident lanes
     # included (they only lose their slots): on an arc lane j is (1 + kappa (j + 1/2) w) times
