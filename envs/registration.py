@@ -1,8 +1,9 @@
-"""Environment ids: ``envs.make("SafeDrive-v0", **config_fields)``.
+"""Environment ids: ``envs.make("SafeDrive-v1", **config_fields)``.
 
-``SafeDrive-v0``: random Straight/Curve maps (the paper's training setting).
-``SafeDriveFull-v0``: random maps from MetaDrive's whole block vocabulary (ramps, roundabouts,
-intersections).
+``SafeDrive-v1`` (the default): random maps from MetaDrive's whole block vocabulary with its V2
+probabilities (Straight, Curve, ramps, roundabouts, X and T intersections): SafeMetaDriveEnv's
+``map=3``, the paper's setting. ``SafeDriveFull-v0`` is the same env under its older name.
+``SafeDrive-v0``: random Straight/Curve maps only, for quick experiments.
 ``SafeDrive-<Scenario>-v0`` (``InRamp``, ``SharpLeft``, ``Roundabout``, ``Intersection``): the
 paper's named scenario families, train and test banks alike.
 """
@@ -26,7 +27,9 @@ def _camel(name: str) -> str:
     return "".join(part.capitalize() for part in name.split("_"))
 
 
-_REGISTRY = {"SafeDrive-v0": _maker(), "SafeDriveFull-v0": _maker(block_vocabulary="full")}
+DEFAULT_ENV_ID = "SafeDrive-v1"
+_REGISTRY = {"SafeDrive-v1": _maker(block_vocabulary="full"), "SafeDrive-v0": _maker(),
+             "SafeDriveFull-v0": _maker(block_vocabulary="full")}
 _REGISTRY.update({f"SafeDrive-{_camel(name)}-v0": _maker(scenario=name) for name in SCENARIOS})
 
 
@@ -34,7 +37,7 @@ def registered() -> list[str]:
     return sorted(_REGISTRY)
 
 
-def make(env_id: str = "SafeDrive-v0", **config):
+def make(env_id: str = DEFAULT_ENV_ID, **config):
     """Build a registered env; keyword arguments are fields of its static config."""
     if env_id not in _REGISTRY:
         raise ValueError(f"unknown env id {env_id!r}; registered: {registered()}")

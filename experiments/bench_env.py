@@ -29,9 +29,9 @@ def parse_args(argv=None):
                         "--xla_force_host_platform_device_count)")
     p.add_argument("--traffic-density", type=float, default=0.12)
     p.add_argument("--accident-prob", type=float, default=0.8)
-    p.add_argument("--env", default="SafeDrive-v0",
-                   help="env id (envs.registered(): SafeDrive-v0 Straight/Curve maps, "
-                        "SafeDriveFull-v0 every block, SafeDrive-<Scenario>-v0)")
+    p.add_argument("--env", default="SafeDrive-v1",
+                   help="env id (envs.registered(): SafeDrive-v1 every block, the default; "
+                        "SafeDrive-v0 Straight/Curve maps; SafeDrive-<Scenario>-v0)")
     p.add_argument("--json", action="store_true", help="print one JSON object per line")
     args = p.parse_args(argv)
     for name in ("steps", "repeats", "devices"):

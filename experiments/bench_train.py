@@ -76,7 +76,7 @@ def main() -> None:
     defaults = StaticConfig()
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--algos", nargs="+", default=["ppo", "lstc"])
-    parser.add_argument("--env", default="SafeDrive-v0")
+    parser.add_argument("--env", default="SafeDrive-v1")
     parser.add_argument("--num-envs", type=int, default=defaults.num_envs)
     parser.add_argument("--rollout-length", type=int, default=defaults.rollout_length)
     parser.add_argument("--num-epochs", type=int, default=defaults.num_epochs)

@@ -27,9 +27,9 @@ Where the paper is silent, and what we chose (and why):
   because per-step overhead dominates small ones on a CPU.
 * Batch layout 500 envs x 40 steps = 20,000 steps: the simulator gets faster with more envs; the
   paper states only the total.
-* ``value_target_lambda = 0``: Eqs. 17-18 regress V and V^c onto the one-step TD target
-  ``r + gamma * V(s')`` (with V from the rollout-time parameters, the usual semi-gradient). The
-  lambda-return target with lambda = 0 is exactly that target; 0.95 gives CleanRL's GAE returns.
+* ``value_target_lambda = 0.95`` (a deviation, see below): Eqs. 17-18 regress V and V^c onto
+  the one-step TD target ``r + gamma * V(s')``, which is the lambda-return target at lambda = 0
+  (``--value-target-lambda 0`` restores it). 0.95 gives CleanRL's GAE returns.
 * Reward advantages standardised over the batch, cost advantages only centred: OmniSafe and
   SafePO (``safe-rl.md`` section 2). No observation normalisation (SafeDrive observations already
   lie in [0, 1]) and no reward scaling.
@@ -52,11 +52,20 @@ Where the paper is silent, and what we chose (and why):
   Eq. 10 steps it (lambda_s falls when the batch is judged feasible, never below 0).
 * Both dual steps run at the start of the update, before the networks (Alg. 1), with B_phi of
   the parameters that collected the batch.
-* ``validation_margin = 0``: Eqs. 11-12 as printed (hinges at 0). A positive margin m trains
-  B <= -m on feasible and B >= m on infeasible windows, avoiding the trivial B = 0 that makes
-  both hinges zero; it is a sweepable float.
-* No penalty normalisation ``/(1 + lambda)``: Eq. 16 has none, and with Adam a positive
-  rescaling of the policy loss barely changes the step anyway.
+* ``validation_margin = 1`` (a deviation): Eqs. 11-12 as printed hinge at 0, and B = 0 on
+  every window is then a zero-loss solution, so the short-term penalty ``lambda_s * B`` did
+  nothing. A margin m trains B <= -m on feasible and B >= m on infeasible windows (an SVM's
+  hinge); ``--validation-margin 0`` restores the printed losses.
+
+Deviations from the paper made so that it learns, each a flag that restores the paper (the
+README lists them with their ablation):
+
+* ``dual_optimizer = "adam"`` (OmniSafe, SafePO) instead of Eq. 10's plain gradient step
+  (``--dual-optimizer sgd``): with the plain step an episode cost of 100 against b = 1 moved
+  lambda_l by 2.5 per iteration.
+* ``penalty_scale = "one_plus_lambda"`` (OmniSafe): the penalised advantage of Eq. 16 divided by
+  ``1 + lambda_l + lambda_s`` (``--penalty-scale none`` restores Eq. 16).
+* ``value_target_lambda = 0.95`` and ``validation_margin = 1``, above.
 """
 from __future__ import annotations
 
@@ -68,6 +77,10 @@ import jax.numpy as jnp
 from flax import struct
 
 ALGORITHMS = ("ppo", "ppo_lag", "lstc", "lstc_short")
+DUAL_OPTIMIZERS = ("sgd", "adam")
+#: How the penalised advantage of Eq. 16 is scaled: "none" as printed, or OmniSafe's
+#: ``(A - lambda_l A_c - lambda_s B) / (1 + lambda_l + lambda_s)``.
+PENALTY_SCALES = ("none", "one_plus_lambda")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -88,6 +101,10 @@ class StaticConfig:
       num_hidden_layers: hidden layers of every network.
       cost_window_episodes: how many recently finished episodes J_c (and the logged episode
         statistics) average over.
+      dual_optimizer: ``"sgd"`` (the paper's Eq. 10 step) or ``"adam"`` (OmniSafe, SafePO) for
+        both multipliers; see ``lstc_jax.dual``.
+      penalty_scale: ``"none"`` (Eq. 16 as printed) or ``"one_plus_lambda"`` (OmniSafe: the
+        penalised advantage divided by ``1 + lambda_l + lambda_s``).
     """
 
     algo: str = "lstc"
@@ -99,6 +116,8 @@ class StaticConfig:
     hidden_size: int = 64
     num_hidden_layers: int = 2
     cost_window_episodes: int = 100
+    dual_optimizer: str = "adam"
+    penalty_scale: str = "one_plus_lambda"
 
     @property
     def batch_size(self) -> int:
@@ -146,7 +165,7 @@ class Hyperparams:
     validation_learning_rate: Any = 3e-4
     gamma: Any = 0.99
     gae_lambda: Any = 0.95
-    value_target_lambda: Any = 0.0
+    value_target_lambda: Any = 0.95
     clip_epsilon: Any = 0.2
     entropy_coef: Any = 0.0
     max_grad_norm: Any = 0.5
@@ -156,7 +175,7 @@ class Hyperparams:
     alpha_s: Any = 0.01
     alpha_l: Any = 0.025
     cost_limit: Any = 1.0
-    validation_margin: Any = 0.0
+    validation_margin: Any = 1.0
 
 
 HYPERPARAM_NAMES = tuple(f.name for f in dataclasses.fields(Hyperparams))
@@ -196,7 +215,7 @@ class RunConfig:
       eval_max_steps: step cap of one evaluation episode (SafeDrive truncates at 1000 itself).
     """
 
-    env: str = "SafeDrive-v0"
+    env: str = "SafeDrive-v1"
     seed: int = 0
     total_steps: int = 10_000_000
     checkpoint_every: int = 10
@@ -233,6 +252,12 @@ def validate_static(config: StaticConfig) -> StaticConfig:
     _require_int("hidden_size", config.hidden_size, 1)
     _require_int("num_hidden_layers", config.num_hidden_layers, 1)
     _require_int("cost_window_episodes", config.cost_window_episodes, 1)
+    if config.dual_optimizer not in DUAL_OPTIMIZERS:
+        raise ValueError(f"dual_optimizer must be one of {', '.join(DUAL_OPTIMIZERS)}, "
+                         f"got {config.dual_optimizer!r}")
+    if config.penalty_scale not in PENALTY_SCALES:
+        raise ValueError(f"penalty_scale must be one of {', '.join(PENALTY_SCALES)}, "
+                         f"got {config.penalty_scale!r}")
     return config
 
 

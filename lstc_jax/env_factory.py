@@ -1,7 +1,8 @@
 """The one place that turns an environment name into an env and its train/test params.
 
 Names:
-  ``SafeDrive-v0``       the project's simulator, ``envs.make("SafeDrive-v0")`` (default);
+  ``SafeDrive-v1``       the project's simulator on MetaDrive's whole block vocabulary (default;
+                         ``SafeDrive-v0``: Straight/Curve maps), ``envs.make(name)``;
                          training on ``default_params``, evaluation on ``test_params`` (the
                          unseen map bank).
   ``gymnax:<id>``        a gymnax env through ``lstc_jax.gymnax_adapter`` (e.g. gymnax:CartPole-v1).
@@ -14,7 +15,7 @@ import dataclasses
 import functools
 from typing import Any
 
-DEFAULT_ENV = "SafeDrive-v0"
+DEFAULT_ENV = "SafeDrive-v1"
 
 
 @dataclasses.dataclass(frozen=True)

@@ -28,9 +28,17 @@ def penalized_advantage(
     validation: jax.Array,
     lambda_l: jax.Array,
     lambda_s: jax.Array,
+    scale: str = "none",
 ) -> jax.Array:
-    """Eq. 16's ``A - lambda_l * A^c - lambda_s * B(tau^n)``, all (N,)."""
-    return advantage - lambda_l * cost_advantage - lambda_s * validation
+    """Eq. 16's ``A - lambda_l * A^c - lambda_s * B(tau^n)``, all (N,); with
+    ``scale="one_plus_lambda"`` divided by ``1 + lambda_l + lambda_s`` (OmniSafe), so a large
+    multiplier weighs the constraints up without scaling the whole step up."""
+    penalized = advantage - lambda_l * cost_advantage - lambda_s * validation
+    if scale == "one_plus_lambda":
+        return penalized / (1.0 + lambda_l + lambda_s)
+    if scale != "none":
+        raise ValueError(f"penalty scale must be 'none' or 'one_plus_lambda', got {scale!r}")
+    return penalized
 
 
 def clipped_surrogate_loss(

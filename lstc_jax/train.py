@@ -1,6 +1,6 @@
 """``python -m lstc_jax.train``: train PPO-LSTC (or a baseline) and evaluate it on the test maps.
 
-With no flags it trains ``lstc`` on SafeDrive-v0 with the paper's settings (1e7 steps, 20,000 per
+With no flags it trains ``lstc`` on SafeDrive-v1 with the paper's settings (1e7 steps, 20,000 per
 iteration) on the CPU. Every iteration's metrics go to ``OUT/metrics.csv`` and
 ``OUT/metrics.jsonl`` as they come; ``OUT/config.json`` records the configuration and
 ``OUT/checkpoint.msgpack`` the train state (every ``--checkpoint-every`` iterations, at the end,
@@ -32,7 +32,7 @@ from lstc_jax.metrics_log import MetricsLog
 from lstc_jax.trainer import LOSS_METRICS, Trainer, iteration_key, run_keys
 
 CONFIG_NAME = "config.json"
-CONFIG_FORMAT = 1
+CONFIG_FORMAT = 2
 # Run settings a resumed run may change: they do not alter what the iterations compute.
 CHANGEABLE_ON_RESUME = frozenset(
     {"total_steps", "checkpoint_every", "eval_groups", "eval_episodes_per_group", "eval_max_steps"})
@@ -48,7 +48,11 @@ STATIC_HELP = {
     "hidden_size": "units per hidden layer",
     "num_hidden_layers": "hidden layers per network",
     "cost_window_episodes": "finished episodes that J_c and the logged episode stats average over",
+    "dual_optimizer": "multiplier optimiser: sgd (the paper's Eq. 10) or adam (OmniSafe)",
+    "penalty_scale": "none (Eq. 16 as printed) or one_plus_lambda (divide by 1+lambda_l+lambda_s)",
 }
+STATIC_CHOICES = {"algo": cfg.ALGORITHMS, "dual_optimizer": cfg.DUAL_OPTIMIZERS,
+                  "penalty_scale": cfg.PENALTY_SCALES}
 HYPER_HELP = {
     "learning_rate": "Adam step size of policy, value and cost value nets",
     "validation_learning_rate": "Adam step size of the validation net",
@@ -67,7 +71,7 @@ HYPER_HELP = {
     "validation_margin": "hinge margin of the validation loss (0 = Eqs. 11-12)",
 }
 RUN_HELP = {
-    "env": "environment (SafeDrive-v0, gymnax:<id>, probe:<name>)",
+    "env": "environment (SafeDrive-v1, SafeDrive-v0, gymnax:<id>, probe:<name>)",
     "seed": "integer seed",
     "total_steps": "env steps to train for (rounded up to whole iterations)",
     "checkpoint_every": "iterations between checkpoints",
@@ -105,7 +109,7 @@ def add_config_flags(parser: argparse.ArgumentParser, float_nargs: str | None = 
     for field in dataclasses.fields(cfg.StaticConfig):
         default = getattr(static_defaults, field.name)
         kind = str if isinstance(default, str) else _int_arg
-        choices = cfg.ALGORITHMS if field.name == "algo" else None
+        choices = STATIC_CHOICES.get(field.name)
         group.add_argument(_flag(field.name), dest=field.name, type=kind, choices=choices,
                            help=f"{STATIC_HELP[field.name]} (default: {default})")
     group = parser.add_argument_group("hyperparameters (floats)")
@@ -168,9 +172,23 @@ def read_config(directory: Path) -> tuple[cfg.StaticConfig, cfg.Hyperparams, cfg
         raise ValueError(f"--resume {directory}: unreadable {CONFIG_NAME} ({error})") from None
 
 
+def env_config_dict(env_name: str) -> dict[str, Any] | None:
+    """The static configuration of the env called ``env_name`` (JSON values), or None when the
+    env has none (gymnax, probes)."""
+    config = getattr(make_env(env_name).env, "config", None)
+    if config is None or not dataclasses.is_dataclass(config):
+        return None
+    return json.loads(json.dumps(dataclasses.asdict(config)))
+
+
+def stored_env_config(directory: Path) -> dict[str, Any] | None:
+    return json.loads((Path(directory) / CONFIG_NAME).read_text()).get("env_config")
+
+
 def write_config(directory: Path, plan: RunPlan) -> None:
     data = {"format": CONFIG_FORMAT, "static": cfg.static_to_dict(plan.static),
-            "hparams": cfg.hyperparams_to_dict(plan.hparams), "run": cfg.run_to_dict(plan.run)}
+            "hparams": cfg.hyperparams_to_dict(plan.hparams), "run": cfg.run_to_dict(plan.run),
+            "env_config": env_config_dict(plan.run.env)}
     ckpt.atomic_write_bytes(Path(directory) / CONFIG_NAME, (json.dumps(data, indent=2) + "\n").encode())
 
 
@@ -192,6 +210,15 @@ def plan_from_args(given: dict[str, Any]) -> RunPlan:
                 raise ValueError(
                     f"{_flag(name)} {value} differs from the run in {directory} "
                     f"({stored[name]}); a resumed run keeps its configuration")
+        stored_env = stored_env_config(directory)
+        current_env = env_config_dict(run.env)
+        if stored_env != current_env:
+            changed = sorted(k for k in set(stored_env or {}) | set(current_env or {})
+                             if (stored_env or {}).get(k) != (current_env or {}).get(k))
+            raise ValueError(
+                f"--resume {directory}: the env {run.env} is configured differently now than "
+                f"when the run started (fields: {', '.join(changed) or 'all'}); a resumed run "
+                "needs the env it was trained on")
         run = dataclasses.replace(
             run, **{k: v for k, v in run_given.items() if k in CHANGEABLE_ON_RESUME})
         if not ckpt.has_checkpoint(directory):
@@ -237,12 +264,20 @@ class RunResult:
     out: Path
 
 
+def _number(value: float, digits: int) -> str:
+    """``value`` with ``digits`` decimals; ``-`` while it is undefined (no episode finished)."""
+    return "-" if not math.isfinite(value) else f"{value:.{digits}f}"
+
+
 def _postfix(metrics: dict[str, float]) -> dict[str, str]:
+    """The progress bar's metrics. ``J_c`` is the episode cost the long-term dual step sees
+    (b itself until an episode has finished)."""
     return {
-        "R": f"{metrics['episode_return']:.2f}", "succ": f"{metrics['success_rate']:.2f}",
-        "cost": f"{metrics['episode_cost']:.2f}", "feas": f"{metrics['feasible_state_rate']:.2f}",
-        "cum_cost": f"{metrics['cumulative_cost']:.0f}", "lam_s": f"{metrics['lambda_s']:.3f}",
-        "lam_l": f"{metrics['lambda_l']:.3f}",
+        "R": _number(metrics["episode_return"], 1), "succ": _number(metrics["success_rate"], 2),
+        "cost": _number(metrics["episode_cost"], 2), "J_c": _number(metrics["long_term_episode_cost"], 2),
+        "feas": _number(metrics["feasible_state_rate"], 2),
+        "cum_cost": _number(metrics["cumulative_cost"], 0), "lam_s": _number(metrics["lambda_s"], 3),
+        "lam_l": _number(metrics["lambda_l"], 3),
     }
 
 

@@ -58,7 +58,8 @@ class TrainState:
       opt_states: optimiser states.
       runner: the batched envs, their current observations and running episode sums.
       episodes: the last K finished episodes (J_c and logged episode statistics).
-      lambda_l, lambda_s: () float32 multipliers (0 for the constraints an algorithm lacks).
+      dual_l, dual_s: the multipliers with their optimiser moments (``lstc_jax.dual``; value 0
+        for the constraints an algorithm lacks); ``lambda_l`` / ``lambda_s`` read the values.
       hparams: the run's hyperparameters (float32 scalars; batched in a sweep).
       cumulative_cost: () float32 cost paid over all training steps so far.
       env_steps: () int32 training env steps so far.
@@ -69,12 +70,20 @@ class TrainState:
     opt_states: OptimizerStates
     runner: rollout.EnvRunner
     episodes: episodes.EpisodeWindow
-    lambda_l: jax.Array
-    lambda_s: jax.Array
+    dual_l: dual.DualState
+    dual_s: dual.DualState
     hparams: Hyperparams
     cumulative_cost: jax.Array
     env_steps: jax.Array
     iteration: jax.Array
+
+    @property
+    def lambda_l(self) -> jax.Array:
+        return self.dual_l.value
+
+    @property
+    def lambda_s(self) -> jax.Array:
+        return self.dual_s.value
 
 
 @struct.dataclass
@@ -196,8 +205,8 @@ class Trainer:
             opt_states=opt_states,
             runner=rollout.start_runner(env_state, timestep),
             episodes=episodes.empty_window(config.cost_window_episodes),
-            lambda_l=hparams.lambda_l_init if config.uses_long_term else zero,
-            lambda_s=hparams.lambda_s_init if config.uses_short_term else zero,
+            dual_l=dual.init_dual(hparams.lambda_l_init if config.uses_long_term else zero),
+            dual_s=dual.init_dual(hparams.lambda_s_init if config.uses_short_term else zero),
             hparams=hparams,
             cumulative_cost=zero,
             env_steps=jnp.int32(0),
@@ -270,12 +279,13 @@ class Trainer:
         )
         sums = episodes.window_sums(episode_window)
         episode_cost = dual.episode_cost_estimate(sums["cost"], episode_window.count, hp.cost_limit)
-        lambda_l = train_state.lambda_l
-        lambda_s = train_state.lambda_s
+        dual_l, dual_s = train_state.dual_l, train_state.dual_s
         if config.uses_long_term:
-            lambda_l = dual.long_term_dual_step(lambda_l, episode_cost, hp.cost_limit, hp.alpha_l)
+            dual_l = dual.dual_step(dual_l, episode_cost - hp.cost_limit, hp.alpha_l,
+                                    config.dual_optimizer)
         if config.uses_short_term:
-            lambda_s = dual.short_term_dual_step(lambda_s, violation, hp.alpha_s)
+            dual_s = dual.dual_step(dual_s, violation, hp.alpha_s, config.dual_optimizer)
+        lambda_l, lambda_s = dual_l.value, dual_s.value
 
         batch = Batch(
             obs=flat(transitions.obs),
@@ -304,7 +314,8 @@ class Trainer:
                 penalty = jnp.zeros_like(log_prob)
                 validation_loss = jnp.float32(0.0)
             adv = losses.penalized_advantage(
-                mb.advantage, mb.cost_advantage, penalty, lambda_l, lambda_s)
+                mb.advantage, mb.cost_advantage, penalty, lambda_l, lambda_s,
+                config.penalty_scale)
             policy_loss, (approx_kl, clip_fraction) = losses.clipped_surrogate_loss(
                 log_prob, mb.old_log_prob, adv, hp.clip_epsilon)
             value_loss = losses.value_loss(nets.state_value(p, mb.obs), mb.value_target)
@@ -387,6 +398,7 @@ class Trainer:
             "iteration_cost": step_cost,
             "cumulative_cost": cumulative_cost,
             "cost_rate": cumulative_cost / env_steps.astype(jnp.float32),
+            "reset_repeats": jnp.sum(runner.env_state.repeats).astype(jnp.float32),
             "params_finite": params_finite.astype(jnp.float32),
             "losses_finite": losses_finite.astype(jnp.float32),
         }
@@ -395,8 +407,8 @@ class Trainer:
             opt_states=new_opt,
             runner=runner,
             episodes=episode_window,
-            lambda_l=lambda_l,
-            lambda_s=lambda_s,
+            dual_l=dual_l,
+            dual_s=dual_s,
             cumulative_cost=cumulative_cost,
             env_steps=env_steps,
             iteration=train_state.iteration + 1,

@@ -686,6 +686,62 @@ def test_full_throttle_straight_into_a_placed_obstacle(what):
             assert states.objects.box_valid[:, 0].all()
 
 
+CONTACTS = "contacts.npz"
+
+
+def _recorded_contacts(metadrive_data):
+    """MetaDrive's straight (0 degree) "keep" runs: (kind, speed before the contact (m/s), speed
+    ratio over the contact, consecutive contact steps, object length and width)."""
+    d = np.load(metadrive_data / CONTACTS)
+    at = list(d["step"]).index(0)
+    rows = []
+    for r in np.flatnonzero((d["angle_deg"] == 0) & (d["variant"] == "keep")):
+        flags = (d["crash_vehicle"][r] | d["crash_object"][r])[at:]
+        run = int(np.argmin(flags)) if not flags.all() else len(flags)
+        before = float(d["ego_speed"][r, at - 1])
+        after = float(min(d["ego_speed"][r, at], d["ego_speed"][r, at + 1]))
+        rows.append((str(d["kind"][r]), before, after / before, run, float(d["obj_length"][r]),
+                     float(d["obj_width"][r])))
+    return rows
+
+
+def test_contact_response_matches_metadrive_recordings(metadrive_data):
+    """The ego at MetaDrive's recorded speeds (10-40 km/h) into a standing car, a barrier and a
+    cone: the speed it keeps and how many steps the contact lasts, against the recording."""
+    p = params(**EMPTY)
+    rows = _recorded_contacts(metadrive_data)
+    assert {r[0] for r in rows} == {"car", "barrier", "cone"} and len(rows) == 12
+    for kind, before, ratio, run, length, width in rows:
+        state, _ = reset1(jax.random.key(11), p)
+        gap = 0.5 * (4.515 + length) + 1.5 * before * 0.1  # contact on the second step
+        x, y = ahead(state, gap)
+        h = float(state.ego.kin.heading)
+        if kind == "cone":
+            state = place_objects(state, circle=(x, y, 0.5 * length))
+        else:
+            state = place_objects(state, box=(x, y, h, length, width, kind == "car"))
+        state = state.replace(ego=state.ego.replace(kin=state.ego.kin.replace(
+            speed=jnp.float32(before))))
+        # MetaDrive's "keep" holds the speed with a vanishing throttle.
+        actions = jnp.tile(jnp.array([[0.0, 1e-5]]), (OPEN_STEPS, 1))
+        _, (states, ts) = rollout_open(state, actions, p)
+        ts = to_numpy(ts)
+        flags = ts.info.crash_vehicle | ts.info.crash_object
+        t = first_true(flags)
+        assert 0 <= t <= 2, (kind, before)
+        ours_run = int(np.argmin(flags[t:])) if not flags[t:].all() else len(flags) - t
+        speed = ts.info.speed_kmh / 3.6
+        ours_ratio = speed[t] / (speed[t - 1] if t > 0 else before)
+        if kind == "car":
+            # Inelastic: MetaDrive keeps 0.41-0.46 of the speed, SafeDrive m_e / (m_e + m_c).
+            assert abs(ours_ratio - ratio) < 0.07, (kind, before, ours_ratio, ratio)
+            assert ours_run <= max(run, 2), (kind, before, ours_run, run)
+        else:
+            # Driven through at (nearly) full speed, one contact step per 0.1 s of overlap.
+            assert abs(ours_ratio - ratio) < 0.04, (kind, before, ours_ratio, ratio)
+            assert abs(ours_run - run) <= max(1, 0.15 * run), (kind, before, ours_run, run)
+
+
 def test_out_of_road_costs_1_gives_minus_5_and_terminates():
     for penalties in (dict(), dict(yaw_rate_penalty=0.0, steering_penalty=0.0)):
         p = params(**EMPTY, **penalties)

@@ -6,7 +6,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from lstc_jax.dual import episode_cost_estimate, long_term_dual_step, short_term_dual_step
+from lstc_jax.dual import (dual_step, episode_cost_estimate, init_dual, long_term_dual_step,
+                           short_term_dual_step)
 
 # float32 values without subnormals (XLA:CPU flushes those to zero).
 multiplier = st.floats(0.0, 100.0, width=32, allow_subnormal=False)
@@ -55,3 +56,42 @@ def test_episode_cost_before_any_episode_is_the_limit_not_nan():
     # ... so the long-term step leaves lambda_l where it is.
     assert float(long_term_dual_step(f32(0.1), f32(estimate), f32(2.5), f32(0.025))) == pytest.approx(0.1)
     assert float(episode_cost_estimate(f32(6.0), jnp.int32(3), f32(2.5))) == pytest.approx(2.0)
+
+
+def _adam_by_hand(violations, lam0, lr):
+    """torch.optim.Adam's update on the multiplier (ascent on the violation), then max(0, .)."""
+    m = v = 0.0
+    lam = lam0
+    out = []
+    for t, g in enumerate(violations, start=1):
+        m = 0.9 * m + 0.1 * g
+        v = 0.999 * v + 0.001 * g * g
+        m_hat, v_hat = m / (1 - 0.9**t), v / (1 - 0.999**t)
+        lam = max(0.0, lam + lr * m_hat / (math.sqrt(v_hat) + 1e-8))
+        out.append(lam)
+    return out
+
+
+@pytest.mark.parametrize("violations", [[99.0, 99.0, 50.0, -0.5, -0.5, 3.0],
+                                        [-1.0, -1.0, -1.0, -1.0], [0.2, -0.1, 0.0, 5.0]])
+def test_adam_dual_step_matches_a_hand_computation(violations):
+    state = init_dual(f32(0.1))
+    expected = _adam_by_hand(violations, 0.1, 0.025)
+    for g, want in zip(violations, expected):
+        state = dual_step(state, f32(g), f32(0.025), "adam")
+        assert float(state.value) == pytest.approx(want, rel=1e-5, abs=1e-6)
+    assert int(state.count) == len(violations)
+
+
+def test_adam_step_is_bounded_by_its_step_size_and_sgd_is_not():
+    # An episode cost of 100 against a limit of 1: the paper's step moves lambda by 2.475, Adam's
+    # by the step size.
+    sgd = dual_step(init_dual(f32(0.1)), f32(99.0), f32(0.025), "sgd")
+    adam = dual_step(init_dual(f32(0.1)), f32(99.0), f32(0.025), "adam")
+    assert float(sgd.value) == pytest.approx(0.1 + 0.025 * 99.0)
+    assert float(adam.value) == pytest.approx(0.125, rel=1e-5)
+
+
+def test_unknown_dual_optimizer_is_refused():
+    with pytest.raises(ValueError, match="dual optimizer must be one of"):
+        dual_step(init_dual(f32(0.1)), f32(1.0), f32(0.1), "pid")

@@ -68,3 +68,15 @@ def test_policy_loss_reduces_to_ppo_when_multipliers_are_zero(seed):
     combined = adv - 0.3 * cost_adv - 0.7 * validation
     assert loss(0.3, 0.7) == pytest.approx(numpy_ppo_loss(log_prob, old, combined, 0.2), rel=1e-5)
     assert loss(0.3, 0.7) != pytest.approx(loss(0.0, 0.0))
+
+
+def test_penalty_scale_divides_by_one_plus_both_multipliers():
+    a = jnp.array([1.0, -2.0, 0.5], jnp.float32)
+    ac = jnp.array([0.5, 0.0, -1.0], jnp.float32)
+    b = jnp.array([1.0, -1.0, 0.0], jnp.float32)
+    plain = losses.penalized_advantage(a, ac, b, 2.0, 0.5)
+    np.testing.assert_allclose(plain, [1.0 - 1.0 - 0.5, -2.0 + 0.5, 0.5 + 2.0], rtol=1e-6)
+    scaled = losses.penalized_advantage(a, ac, b, 2.0, 0.5, "one_plus_lambda")
+    np.testing.assert_allclose(scaled, np.asarray(plain) / 3.5, rtol=1e-6)
+    with pytest.raises(ValueError, match="penalty scale"):
+        losses.penalized_advantage(a, ac, b, 2.0, 0.5, "sqrt")

@@ -5,9 +5,10 @@ Both put the safety cost in ``info["cost"]``, as Safety-Gymnasium users expect, 
 MetaDrive's flags (``crash_vehicle``, ``crash_object``, ``out_of_road``, ``arrive_dest``,
 ``route_completion``) and the feasibility label. Registered ids::
 
-    gymnasium.make("lstc_jax/SafeDrive-v0")                      # training maps
-    gymnasium.make("lstc_jax/SafeDrive-v0", test_maps=True)      # the unseen test maps
-    gymnasium.make_vec("lstc_jax/SafeDrive-v0", num_envs=256, vectorization_mode="vector_entry_point")
+    gymnasium.make("lstc_jax/SafeDrive-v1")                      # training maps (full vocabulary)
+    gymnasium.make("lstc_jax/SafeDrive-v1", test_maps=True)      # the unseen test maps
+    gymnasium.make_vec("lstc_jax/SafeDrive-v1", num_envs=256, vectorization_mode="vector_entry_point")
+    gymnasium.make("lstc_jax/SafeDrive-v0")                      # Straight/Curve maps only
 
 Keyword arguments are ``EnvConfig`` fields, ``test_maps`` and any ``EnvParams`` scalar
 (``traffic_density=0.05``). The vector env auto-resets in the same step (Gymnasium's
@@ -31,6 +32,7 @@ from envs.safedrive.types import EnvConfig, EnvParams
 from envs.wrappers import AutoResetBatch
 
 ENV_ID = "lstc_jax/SafeDrive-v0"
+DEFAULT_ENV_ID = "lstc_jax/SafeDrive-v1"
 
 
 def _split_kwargs(kwargs: dict[str, Any]):
@@ -136,15 +138,18 @@ class SafeDriveVectorEnv(gymnasium.vector.VectorEnv):
 
 
 def register() -> None:
-    """Register ``lstc_jax/SafeDrive-v0`` (idempotent)."""
-    if ENV_ID not in gymnasium.registry:
-        gymnasium.register(
-            id=ENV_ID,
-            entry_point="envs.adapters.gymnasium:SafeDriveGymEnv",
-            vector_entry_point="envs.adapters.gymnasium:SafeDriveVectorEnv",
-            max_episode_steps=None,
-            disable_env_checker=False,
-        )
+    """Register ``lstc_jax/SafeDrive-v1`` (MetaDrive's whole block vocabulary) and
+    ``lstc_jax/SafeDrive-v0`` (Straight/Curve maps); idempotent."""
+    for env_id, kwargs in ((DEFAULT_ENV_ID, {"block_vocabulary": "full"}), (ENV_ID, {})):
+        if env_id not in gymnasium.registry:
+            gymnasium.register(
+                id=env_id,
+                entry_point="envs.adapters.gymnasium:SafeDriveGymEnv",
+                vector_entry_point="envs.adapters.gymnasium:SafeDriveVectorEnv",
+                max_episode_steps=None,
+                disable_env_checker=False,
+                kwargs=kwargs,
+            )
 
 
 register()

@@ -6,7 +6,7 @@ localisation, traffic, collisions, lidar, observation, reward / cost / feasibili
 Example::
 
     import jax, envs
-    env = envs.make("SafeDrive-v0")
+    env = envs.make("SafeDrive-v1")
     params = env.default_params                     # the training map bank
     state, ts = jax.jit(env.reset)(jax.random.key(0), params)
     step = jax.jit(env.step)

@@ -1,0 +1,123 @@
+"""Where a trained policy's episodes end and where its cost comes from.
+
+    python -m experiments.diagnose_policy --checkpoint runs/ppo-seed0 [--episodes 200] [--maps test]
+
+Runs the deterministic policy of a run folder's checkpoint on the env's test (or training) maps
+and prints, over the episodes: how they end (arrival, out of road, time limit), crash steps per
+episode split into vehicle and object contacts, the longest contact run, the mean speed, and the
+share of the cost from each source. Only the network parameters are read from the checkpoint, so
+it also reads checkpoints of older train-state layouts.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import serialization
+
+from lstc_jax import checkpoint as ckpt
+from lstc_jax import networks as nets_lib
+from lstc_jax.env_factory import make_env
+from lstc_jax.train import read_config
+
+
+def load_params(directory: Path, networks, env):
+    """The network parameters stored in ``directory``'s checkpoint."""
+    payload = serialization.msgpack_restore((directory / ckpt.CHECKPOINT_NAME).read_bytes())
+    template = nets_lib.init_network_params(networks, jax.random.PRNGKey(0), env.observation_size,
+                                            env.action_size, jnp.float32(-0.5))
+    return serialization.from_state_dict(template, payload["state"]["params"])
+
+
+def rollout(networks, params, env, env_params, num_episodes: int, max_steps: int, seed: int):
+    """Per-step flags of ``num_episodes`` deterministic episodes: dict of (T, N) numpy arrays."""
+
+    def run(key):
+        states, ts = jax.vmap(env.reset, in_axes=(0, None))(jax.random.split(key, num_episodes),
+                                                             env_params)
+
+        def body(carry, _):
+            states, obs, running = carry
+            action = nets_lib.deterministic_action(networks, params, obs)
+            states, ts = jax.vmap(env.step, in_axes=(0, 0, None))(states, action, env_params)
+            info = ts.info
+            out = dict(running=running, cost=ts.cost, crash_vehicle=info.crash_vehicle,
+                       crash_object=info.crash_object, out_of_road=info.out_of_road,
+                       arrive=info.arrive_dest, truncated=ts.truncated, speed=info.speed_kmh,
+                       completion=info.route_completion, feasibility=info.feasibility)
+            return (states, ts.obs, running & ~ts.done), out
+
+        _, out = jax.lax.scan(body, (states, ts.obs, jnp.ones(num_episodes, bool)), None,
+                              length=max_steps)
+        return out
+
+    return {k: np.asarray(v) for k, v in jax.jit(run)(jax.random.key(seed)).items()}
+
+
+def longest_run(flags: np.ndarray) -> int:
+    best = cur = 0
+    for f in flags:
+        cur = cur + 1 if f else 0
+        best = max(best, cur)
+    return best
+
+
+def summarise(out: dict[str, np.ndarray]) -> dict[str, float]:
+    live = out["running"]
+    n = live.shape[1]
+    m = lambda name: (out[name] & live)  # noqa: E731
+    cost = (out["cost"] * live).sum(0)
+    crash_v = m("crash_vehicle").sum(0)
+    crash_o = m("crash_object").sum(0)
+    runs = [longest_run((out["crash_vehicle"] | out["crash_object"])[:, i] & live[:, i])
+            for i in range(n)]
+    ended = ~live[-1] | (m("arrive") | m("out_of_road") | m("truncated")).any(0)
+    speed = (out["speed"] * live).sum() / max(live.sum(), 1)
+    total = max(cost.sum(), 1e-9)
+    completion = np.where(live, out["completion"], 0.0).max(0)
+    return {
+        "episodes": n,
+        "success": float(m("arrive").any(0).mean()),
+        "out_of_road": float(m("out_of_road").any(0).mean()),
+        "timeout": float(m("truncated").any(0).mean()),
+        "unfinished": float((~ended).mean()),
+        "episode_cost": float(cost.mean()),
+        "vehicle_crash_steps": float(crash_v.mean()),
+        "object_crash_steps": float(crash_o.mean()),
+        "longest_contact_run_mean": float(np.mean(runs)),
+        "longest_contact_run_max": int(np.max(runs)),
+        "cost_share_vehicle": float(crash_v.sum() / total),
+        "cost_share_object": float(crash_o.sum() / total),
+        "cost_share_out_of_road": float(m("out_of_road").sum() / total),
+        "mean_speed_kmh": float(speed),
+        "route_completion": float(completion.mean()),
+        "feasible_state_rate": float(((out["feasibility"] == 1) & live).sum() / max(live.sum(), 1)),
+    }
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m experiments.diagnose_policy")
+    parser.add_argument("--checkpoint", type=Path, required=True)
+    parser.add_argument("--episodes", type=int, default=200)
+    parser.add_argument("--max-steps", type=int, default=1000)
+    parser.add_argument("--maps", choices=("test", "train"), default="test")
+    parser.add_argument("--env", help="env id (default: the run's)")
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args(argv)
+    static, _, run = read_config(args.checkpoint)
+    spec = make_env(args.env or run.env)
+    networks = nets_lib.make_networks(static, spec.env.action_size)
+    params = load_params(args.checkpoint, networks, spec.env)
+    env_params = spec.test_params if args.maps == "test" else spec.train_params
+    out = rollout(networks, params, spec.env, env_params, args.episodes, args.max_steps, args.seed)
+    print(json.dumps({"checkpoint": str(args.checkpoint), "env": spec.name, "maps": args.maps,
+                      **summarise(out)}, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
