@@ -2,12 +2,17 @@
 
     python experiments/bench_env.py                      # 1, 256, 1024, 4096 envs
     python experiments/bench_env.py --devices 2 --json   # one XLA host device per core
-    python experiments/bench_env.py --env SafeDriveFull-v0 # MetaDrive's whole block vocabulary
+    python experiments/bench_env.py --env SafeDrive-v0   # Straight/Curve maps only
+    python experiments/bench_env.py --churn low high     # also with episodes cut at 30 steps
 
 Each measurement jits ``steps`` auto-reset batch steps into one ``lax.scan``; the first call
 (compile + run) is timed separately as ``compile_s`` and excluded; then ``repeats`` calls are
 timed and the best is reported. Peak memory is the process's peak resident set size so far
 (``ru_maxrss``), so it grows monotonically across the batch sizes of one run.
+
+``--churn low`` is the env's own setting (episodes end on arrival, exit or at 1000 steps);
+``--churn high`` sets the horizon to 30 steps, so that at least B/30 episodes end per step on
+top of crashes and exits. Each JSON line has ``churn`` and ``episode_ends_per_step``.
 """
 from __future__ import annotations
 
@@ -17,6 +22,8 @@ import os
 import resource
 import sys
 import time
+
+HIGH_CHURN_HORIZON = 30
 
 
 def parse_args(argv=None):
@@ -32,6 +39,8 @@ def parse_args(argv=None):
     p.add_argument("--env", default="SafeDrive-v1",
                    help="env id (envs.registered(): SafeDrive-v1 every block, the default; "
                         "SafeDrive-v0 Straight/Curve maps; SafeDrive-<Scenario>-v0)")
+    p.add_argument("--churn", nargs="+", choices=("low", "high"), default=["low"],
+                   help="low: the env's horizon (1000); high: a 30-step horizon")
     p.add_argument("--json", action="store_true", help="print one JSON object per line")
     args = p.parse_args(argv)
     for name in ("steps", "repeats", "devices"):
@@ -55,12 +64,14 @@ def main(argv=None):
     if args.env not in envs.registered():
         sys.exit(f"--env must be one of {envs.registered()}, got {args.env!r}")
     env = envs.make(args.env)
-    params = env.make_params(traffic_density=args.traffic_density, accident_prob=args.accident_prob)
     ndev = args.devices
     if len(jax.devices()) < ndev:
         sys.exit(f"--devices {ndev} asked but jax sees {len(jax.devices())} devices")
 
-    for num_envs in args.num_envs:
+    for churn, num_envs in [(c, n) for c in args.churn for n in args.num_envs]:
+        params = env.make_params(traffic_density=args.traffic_density,
+                                 accident_prob=args.accident_prob,
+                                 **({"horizon": HIGH_CHURN_HORIZON} if churn == "high" else {}))
         if num_envs % ndev:
             print(f"skipping {num_envs} envs: not divisible by --devices {ndev}", file=sys.stderr)
             continue
@@ -101,7 +112,7 @@ def main(argv=None):
             total_ends += int(jnp.sum(ends))
         sps = num_envs * args.steps / best
         peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
-        row = dict(env=args.env, num_envs=num_envs, devices=ndev, steps_per_s=round(sps, 1),
+        row = dict(env=args.env, churn=churn, num_envs=num_envs, devices=ndev, steps_per_s=round(sps, 1),
                    compile_s=round(compile_s, 2), step_ms=round(1000 * best / args.steps, 3),
                    episode_ends_per_step=round(total_ends / (args.repeats * args.steps), 2),
                    peak_rss_mb=round(peak_mb, 1), traffic_density=args.traffic_density,
@@ -109,7 +120,7 @@ def main(argv=None):
         if args.json:
             print(json.dumps(row), flush=True)
         else:
-            print(f"{num_envs:6d} envs x {ndev} dev: {sps:12,.0f} steps/s  "
+            print(f"{churn:>4} churn {num_envs:6d} envs x {ndev} dev: {sps:12,.0f} steps/s  "
                   f"(compile {compile_s:5.1f} s, {row['step_ms']:.3f} ms/step, "
                   f"{row['episode_ends_per_step']} ends/step, peak RSS {peak_mb:,.0f} MB)",
                   flush=True)

@@ -1,19 +1,22 @@
 """End-to-end training throughput of ``ppo`` and ``lstc`` (compile time reported separately).
 
 For each algorithm: build the trainer at the given settings (default: the paper's, 500 envs x 40
-steps on SafeDrive-v0), compile the iteration ahead of time (``compile_s``), run ``--iterations``
+steps on SafeDrive-v1), compile the iteration ahead of time (``compile_s``), run ``--iterations``
 warm iterations and report env steps per second end to end; then time the rollout half and the
 update half of an iteration separately (each compiled on its own) for the split.
 
     python experiments/bench_train.py            # table
     python experiments/bench_train.py --json     # one JSON object per line
 
-Keys of each JSON line: algo, env, num_envs, rollout_length, batch, compile_s, steps_per_s,
+``--churn high`` cuts episodes at 30 steps (at least B/30 episode ends per step).
+
+Keys of each JSON line: algo, env, churn, episode_ends_per_step, num_envs, rollout_length, batch, compile_s, steps_per_s,
 iteration_s, rollout_s, update_s, rollout_share, minutes_per_1e7_steps.
 """
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import time
 
@@ -31,12 +34,18 @@ def _timed(fn, *args):
     return out, time.perf_counter() - start
 
 
+HIGH_CHURN_HORIZON = 30
+
+
 def bench(algo: str, env_name: str, num_envs: int, rollout_length: int, epochs: int,
-          minibatches: int, iterations: int) -> dict:
+          minibatches: int, iterations: int, churn: str = "low") -> dict:
     spec = make_env(env_name)
     config = StaticConfig(algo=algo, num_envs=num_envs, rollout_length=rollout_length,
                           num_epochs=epochs, num_minibatches=minibatches)
-    trainer = Trainer(config, spec.env, spec.train_params)
+    params = (spec.env.make_params(horizon=HIGH_CHURN_HORIZON) if churn == "high"
+              else spec.train_params)
+    trainer = Trainer(config, spec.env, params)
+    spec = dataclasses.replace(spec, train_params=params)
     init_key, loop_key = run_keys(0)
     state = jax.block_until_ready(trainer.init(init_key, Hyperparams()))
     key = iteration_key(loop_key, 0)
@@ -45,10 +54,12 @@ def bench(algo: str, env_name: str, num_envs: int, rollout_length: int, epochs: 
     # params rebuild themselves from placeholder leaves when lowered ahead of time).
     iteration = jax.jit(trainer.iteration_impl)
     (state, _), first_s = _timed(iteration, state, key, spec.train_params)
-    seconds = []
+    seconds, ends = [], []
     for i in range(1, iterations + 1):
-        (state, _), dt = _timed(iteration, state, iteration_key(loop_key, i), spec.train_params)
+        (state, metrics), dt = _timed(iteration, state, iteration_key(loop_key, i),
+                                      spec.train_params)
         seconds.append(dt)
+        ends.append(float(metrics["episodes_finished"]) / rollout_length)
     iteration_s = min(seconds)
     compile_s = first_s - iteration_s
 
@@ -61,7 +72,8 @@ def bench(algo: str, env_name: str, num_envs: int, rollout_length: int, epochs: 
 
     batch = config.batch_size
     return {
-        "algo": algo, "env": env_name, "num_envs": num_envs, "rollout_length": rollout_length,
+        "algo": algo, "env": env_name, "churn": churn,
+        "episode_ends_per_step": round(sum(ends) / len(ends), 2), "num_envs": num_envs, "rollout_length": rollout_length,
         "batch": batch, "num_epochs": epochs, "num_minibatches": minibatches,
         "compile_s": round(compile_s, 2), "steps_per_s": round(batch / iteration_s),
         "iteration_s": round(iteration_s, 4), "rollout_s": round(rollout_s, 4),
@@ -82,15 +94,18 @@ def main() -> None:
     parser.add_argument("--num-epochs", type=int, default=defaults.num_epochs)
     parser.add_argument("--num-minibatches", type=int, default=defaults.num_minibatches)
     parser.add_argument("--iterations", type=int, default=3, help="timed iterations (best kept)")
+    parser.add_argument("--churn", nargs="+", choices=("low", "high"), default=["low"],
+                        help="low: the env's horizon (1000); high: a 30-step horizon")
     parser.add_argument("--json", action="store_true", help="one JSON object per line")
     args = parser.parse_args()
-    for algo in args.algos:
+    for algo, churn in [(a, c) for a in args.algos for c in args.churn]:
         result = bench(algo, args.env, args.num_envs, args.rollout_length, args.num_epochs,
-                       args.num_minibatches, args.iterations)
+                       args.num_minibatches, args.iterations, churn)
         if args.json:
             print(json.dumps(result), flush=True)
         else:
-            print(f"{algo:>10}: {result['steps_per_s']:>8} env steps/s end to end "
+            print(f"{algo:>10} ({churn} churn, {result['episode_ends_per_step']} ends/step): "
+                  f"{result['steps_per_s']:>8} env steps/s end to end "
                   f"(iteration {result['iteration_s']:.3f} s = rollout {result['rollout_s']:.3f} s "
                   f"+ update {result['update_s']:.3f} s), compile {result['compile_s']:.1f} s, "
                   f"1e7 steps in {result['minutes_per_1e7_steps']:.1f} min", flush=True)

@@ -19,6 +19,8 @@ import jax.numpy as jnp
 import numpy as np
 from flax import serialization
 
+from envs.safedrive.blocks import BLOCK_IDS
+from envs.safedrive.types import road_view
 from lstc_jax import checkpoint as ckpt
 from lstc_jax import networks as nets_lib
 from lstc_jax.env_factory import make_env
@@ -45,7 +47,11 @@ def rollout(networks, params, env, env_params, num_episodes: int, max_steps: int
             action = nets_lib.deterministic_action(networks, params, obs)
             states, ts = jax.vmap(env.step, in_axes=(0, 0, None))(states, action, env_params)
             info = ts.info
-            out = dict(running=running, cost=ts.cost, crash_vehicle=info.crash_vehicle,
+            road = jax.vmap(road_view, in_axes=(None, 0))(env_params.maps, states.map_index)
+            seg = states.ego.seg
+            block = jnp.take_along_axis(road.block, seg[:, None], 1)[:, 0]
+            kind = jnp.take_along_axis(road.block_kind, jnp.maximum(block, 0)[:, None], 1)[:, 0]
+            out = dict(running=running, block_kind=kind, cost=ts.cost, crash_vehicle=info.crash_vehicle,
                        crash_object=info.crash_object, out_of_road=info.out_of_road,
                        arrive=info.arrive_dest, truncated=ts.truncated, speed=info.speed_kmh,
                        completion=info.route_completion, feasibility=info.feasibility)
@@ -79,6 +85,13 @@ def summarise(out: dict[str, np.ndarray]) -> dict[str, float]:
     speed = (out["speed"] * live).sum() / max(live.sum(), 1)
     total = max(cost.sum(), 1e-9)
     completion = np.where(live, out["completion"], 0.0).max(0)
+    exits = m("out_of_road")
+    exit_kinds = out["block_kind"][exits]
+    by_block = {BLOCK_IDS.get(int(k), str(int(k))): int((exit_kinds == k).sum())
+                for k in np.unique(exit_kinds)}
+    crash_kinds = out["block_kind"][m("crash_vehicle") | m("crash_object")]
+    crash_by_block = {BLOCK_IDS.get(int(k), str(int(k))): int((crash_kinds == k).sum())
+                      for k in np.unique(crash_kinds)}
     return {
         "episodes": n,
         "success": float(m("arrive").any(0).mean()),
@@ -95,6 +108,8 @@ def summarise(out: dict[str, np.ndarray]) -> dict[str, float]:
         "cost_share_out_of_road": float(m("out_of_road").sum() / total),
         "mean_speed_kmh": float(speed),
         "route_completion": float(completion.mean()),
+        "exits_by_block": by_block,
+        "crash_steps_by_block": crash_by_block,
         "feasible_state_rate": float(((out["feasibility"] == 1) & live).sum() / max(live.sum(), 1)),
     }
 

@@ -40,10 +40,11 @@ Where the paper is silent, and what we chose (and why):
 * Separate networks (no shared torso), orthogonal init (sqrt 2 hidden, 0.01 policy output,
   1.0 value outputs) as CleanRL. The validation net B_phi is the same 2x64 tanh MLP over the
   flattened window of n+1 observations.
-* ``cost_limit = 1.0`` (b, in cost units per episode, i.e. one crash or off-road step per
-  episode): the paper gives none. OmniSafe's SafeMetaDrive config uses 0, which makes lambda_l
-  grow for as long as any cost occurs; 1 sits just below the paper's best reported episode
-  cost (1.31).
+* ``cost_limit = 3.0`` (b, in cost units per episode): the paper gives none. OmniSafe's
+  SafeMetaDrive config uses 0, which makes lambda_l grow for as long as any cost occurs. With
+  b = 1 (the last release's choice) the constraint was out of reach of the stochastic training
+  policy (one cone passed costs 4-17 steps), lambda_l grew without bound and the policy learned
+  to leave the road (an exit costs exactly 1); at b = 3 lambda_l settles (see the README).
 * J_c is the mean cost of the last ``cost_window_episodes = 100`` finished episodes (OmniSafe's
   window). Before any episode has finished, J_c is taken to equal b, so the long-term dual step
   is a no-op instead of a NaN (the OmniSafe bug in ``safe-rl.md`` section 4).
@@ -60,6 +61,10 @@ Where the paper is silent, and what we chose (and why):
 Deviations from the paper made so that it learns, each a flag that restores the paper (the
 README lists them with their ablation):
 
+* ``alpha_s = 0``: lambda_s is held at its initial 0.5 (``--alpha-s 0.01`` restores Table II's
+  dual step). With the step, E[B] < 0 as soon as most windows are feasible, so lambda_s fell to
+  0 within about 50 iterations and the short-term term stopped acting (training feasible-state
+  rate 0.46 against 0.83 held, 6e6 steps, seed 0).
 * ``dual_optimizer = "adam"`` (OmniSafe, SafePO) instead of Eq. 10's plain gradient step
   (``--dual-optimizer sgd``): with the plain step an episode cost of 100 against b = 1 moved
   lambda_l by 2.5 per iteration.
@@ -172,9 +177,9 @@ class Hyperparams:
     init_log_std: Any = -0.5
     lambda_s_init: Any = 0.5
     lambda_l_init: Any = 0.1
-    alpha_s: Any = 0.01
+    alpha_s: Any = 0.0
     alpha_l: Any = 0.025
-    cost_limit: Any = 1.0
+    cost_limit: Any = 3.0
     validation_margin: Any = 1.0
 
 

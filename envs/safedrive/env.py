@@ -23,17 +23,14 @@ import jax.numpy as jnp
 import numpy as np
 
 from envs.core import Environment, TimeStep
-from envs.safedrive import dynamics, feasibility, generator, observation, reward, scene, traffic
-from envs.safedrive.geometry import box_circle_overlap, boxes_overlap
+from envs.safedrive import (contacts, dynamics, feasibility, generator, observation, reward, scene,
+                             traffic)
 from envs.safedrive.road import (LINE_CONTINUOUS, RoadMap, frenet_on_segment, frenet_to_world,
                                  localize, reference_pose, world_to_frenet)
 from envs.safedrive.types import (OBS_SIZE, EgoState, EnvConfig, EnvParams, Info, State,
                                   road_of, road_view, validate_params)
 
 SPAWN_LONGITUDE = 5.0
-#: Mass of a broken-down car (kg): the mean of MetaDrive's traffic mix (S/M/L/XL: 800, 1200, 1300,
-#: 1600 kg with probabilities 0.2, 0.3, 0.3, 0.2).
-BROKEN_CAR_MASS = 1230.0
 ARRIVE_WINDOW = 5.0
 
 
@@ -178,35 +175,11 @@ class SafeDriveEnv(Environment[State, EnvParams]):
             state.step,
             junctions=c.junctions)
 
-        hit_car, hit_box, hit_circle = self._contacts(kin, ego.spec, cars, state.objects)
-        hit_box_car = hit_box & state.objects.box_is_vehicle
-        crash_vehicle = jnp.any(hit_car) | jnp.any(hit_box_car)
-        crash_object = jnp.any(hit_box & ~state.objects.box_is_vehicle) | jnp.any(hit_circle)
-        # Contact response, after MetaDrive's recorded contacts (tests/data/metadrive/contacts.npz):
-        # cones, warning triangles and barriers (2-10 kg bodies in MetaDrive) barely slow the ego
-        # and do not move: it drives through them, paying cost on every step of overlap. A car
-        # (traffic or broken down) takes an inelastic hit: the ego keeps the common speed
-        # (m_e v_e + sum m_c v_c) / (m_e + sum m_c) and is held at its last pose (its steering
-        # goes on, so it can turn away); a traffic car is shoved to at least that speed, a
-        # broken-down car is pushed ahead by the ego's attempted move. Nothing bounces back.
+        hit = contacts.detect(kin, ego.spec, cars, state.objects)
+        crash_vehicle, crash_object = hit.crash_vehicle, hit.crash_object
         old = ego.kin
-        car_mass = dynamics.vehicle_mass(cars.spec)
-        car_along = jnp.maximum(cars.speed * jnp.cos(cars.heading - kin.heading), 0.0)
-        ego_mass = dynamics.vehicle_mass(ego.spec)
-        struck_mass = (jnp.sum(jnp.where(hit_car, car_mass, 0.0))
-                       + jnp.sum(jnp.where(hit_box_car, BROKEN_CAR_MASS, 0.0)))
-        momentum = ego_mass * kin.speed + jnp.sum(jnp.where(hit_car, car_mass * car_along, 0.0))
-        common_speed = jnp.minimum(kin.speed, momentum / (ego_mass + struck_mass))
-        crashed = crash_vehicle
-        held = jax.tree_util.tree_map(lambda n, o: jnp.where(crashed, o, n), kin, old)
-        kin = held.replace(speed=jnp.where(crashed, common_speed, kin.speed), steer=kin.steer,
-                           curvature=kin.curvature)
-        cars = cars.replace(speed=jnp.where(hit_car, jnp.maximum(cars.speed, common_speed),
-                                            cars.speed))
-        attempted = new_xy - jnp.stack([old.x, old.y])
-        objects = state.objects.replace(
-            box_xy=state.objects.box_xy + jnp.where(hit_box_car[:, None], attempted[None, :], 0.0),
-            box_s=state.objects.box_s + jnp.where(hit_box_car, jnp.linalg.norm(attempted), 0.0))
+        kin, cars, objects, crashed = contacts.respond(old, kin, ego.spec, state.traffic, cars,
+                                                       state.objects, hit)
         seg = jnp.where(crashed, ego.seg, loc.seg)
         s = jnp.where(crashed, ego.s, loc.s)
         d = jnp.where(crashed, ego.d, loc.d)
@@ -252,20 +225,6 @@ class SafeDriveEnv(Environment[State, EnvParams]):
         return new_state, ts
 
     # ------------------------------------------------------------------ pieces
-    @staticmethod
-    def _contacts(kin, spec, cars, objects):
-        """Contacts of the ego box at ``kin``: (hit_car (K,) per traffic car, hit_box (NB,) per
-        broken-down car or barrier, hit_circle (NC,) per cone or triangle)."""
-        centre = jnp.stack([kin.x, kin.y])
-        hit_car = boxes_overlap(centre, kin.heading, spec.length, spec.width, cars.xy,
-                                cars.heading, cars.spec.length, cars.spec.width) & cars.valid
-        hit_box = boxes_overlap(centre, kin.heading, spec.length, spec.width, objects.box_xy,
-                                objects.box_heading, objects.box_length,
-                                objects.box_width) & objects.box_valid
-        hit_circle = box_circle_overlap(centre, kin.heading, spec.length, spec.width,
-                                        objects.circle_xy, objects.circle_radius) & objects.circle_valid
-        return hit_car, hit_box, hit_circle
-
     @staticmethod
     def _touches_edge(road: RoadMap, seg, s, d, kin, spec):
         """Whether a corner of the ego's body lies beyond a continuous road edge."""

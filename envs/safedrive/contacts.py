@@ -1,0 +1,99 @@
+"""The ego's contacts with traffic and accident objects, and MetaDrive's response to them.
+
+Calibrated on MetaDrive 0.4.3's recorded contacts (``tests/data/metadrive/contacts.npz``,
+``experiments/record_metadrive.py``):
+
+* Cones, warning triangles and barriers (2-10 kg bodies in MetaDrive) barely slow the ego and do
+  not move: it drives through them, and pays cost on every step of overlap.
+* A car (traffic or broken down) ahead of the ego takes an inelastic hit: the ego keeps the
+  common speed ``(m_e v_e + sum m_c v_c) / (m_e + sum m_c)`` (MetaDrive kept 0.41-0.46 of it
+  against a standing 1200 kg car) and is held at its last pose, its steering going on so that it
+  can turn away. A traffic car is shoved to at least that speed; a broken-down car is pushed
+  ahead by the ego's attempted move. A traffic car that runs into the ego from behind or from the
+  side is held at its last pose and stopped (Bullet would keep the bodies apart; a kinematic car
+  driven on would stay inside the ego), and the ego drives on. Nothing bounces back.
+"""
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+from envs.safedrive import dynamics
+from envs.safedrive.geometry import box_circle_overlap, boxes_overlap
+from envs.safedrive.types import StaticObjects, TrafficState
+
+#: Mass of a broken-down car (kg): the mean of MetaDrive's traffic mix (S/M/L/XL: 800, 1200, 1300,
+#: 1600 kg with probabilities 0.2, 0.3, 0.3, 0.2).
+BROKEN_CAR_MASS = 1230.0
+
+
+@struct.dataclass
+class Contacts:
+    """Which bodies the ego's box overlaps: ``car`` (K,) traffic cars, ``box`` (NB,) broken-down
+    cars and barriers, ``circle`` (NC,) cones and triangles; ``box_is_vehicle`` (NB,)."""
+
+    car: jax.Array
+    box: jax.Array
+    circle: jax.Array
+    box_is_vehicle: jax.Array
+
+    @property
+    def crash_vehicle(self) -> jax.Array:
+        return jnp.any(self.car) | jnp.any(self.box & self.box_is_vehicle)
+
+    @property
+    def crash_object(self) -> jax.Array:
+        return jnp.any(self.box & ~self.box_is_vehicle) | jnp.any(self.circle)
+
+
+def detect(kin: dynamics.Kinematics, spec: dynamics.VehicleSpec, cars: TrafficState,
+           objects: StaticObjects) -> Contacts:
+    """Contacts of the ego box at ``kin``."""
+    centre = jnp.stack([kin.x, kin.y])
+    car = boxes_overlap(centre, kin.heading, spec.length, spec.width, cars.xy, cars.heading,
+                        cars.spec.length, cars.spec.width) & cars.valid
+    box = boxes_overlap(centre, kin.heading, spec.length, spec.width, objects.box_xy,
+                        objects.box_heading, objects.box_length, objects.box_width) & objects.box_valid
+    circle = box_circle_overlap(centre, kin.heading, spec.length, spec.width, objects.circle_xy,
+                                objects.circle_radius) & objects.circle_valid
+    return Contacts(car, box, circle, objects.box_is_vehicle)
+
+
+def respond(old: dynamics.Kinematics, new: dynamics.Kinematics, spec: dynamics.VehicleSpec,
+            old_cars: TrafficState, cars: TrafficState, objects: StaticObjects, hit: Contacts):
+    """The response to ``hit`` of the ego's move from ``old`` to ``new`` while the traffic moved
+    from ``old_cars`` to ``cars``.
+
+    Returns ``(kin, cars, objects, held)``: the ego's kinematics, the traffic and objects after
+    the contact, and ``held`` (), whether the ego was held at its last pose.
+    """
+    new_xy = jnp.stack([new.x, new.y])
+    forward = jnp.stack([jnp.cos(new.heading), jnp.sin(new.heading)])
+    hit_ahead = hit.car & ((cars.xy - new_xy[None, :]) @ forward > 0.0)
+    hit_box_car = hit.box & hit.box_is_vehicle
+    car_mass = dynamics.vehicle_mass(cars.spec)
+    car_along = jnp.maximum(cars.speed * jnp.cos(cars.heading - new.heading), 0.0)
+    ego_mass = dynamics.vehicle_mass(spec)
+    struck_mass = (jnp.sum(jnp.where(hit_ahead, car_mass, 0.0))
+                   + jnp.sum(jnp.where(hit_box_car, BROKEN_CAR_MASS, 0.0)))
+    momentum = ego_mass * new.speed + jnp.sum(jnp.where(hit_ahead, car_mass * car_along, 0.0))
+    common_speed = jnp.minimum(new.speed, momentum / (ego_mass + struck_mass))
+    held = jnp.any(hit_ahead) | jnp.any(hit_box_car)
+    kin = jax.tree_util.tree_map(lambda n, o: jnp.where(held, o, n), new, old)
+    kin = kin.replace(speed=jnp.where(held, common_speed, new.speed), steer=new.steer,
+                      curvature=new.curvature)
+    hit_by = hit.car & ~hit_ahead
+    back = lambda n, o: jnp.where(hit_by.reshape(hit_by.shape + (1,) * (n.ndim - 1)), o, n)  # noqa: E731
+    cars = cars.replace(seg=back(cars.seg, old_cars.seg), s=back(cars.s, old_cars.s),
+                        d=back(cars.d, old_cars.d), xy=back(cars.xy, old_cars.xy),
+                        heading=back(cars.heading, old_cars.heading),
+                        segs_done=back(cars.segs_done, old_cars.segs_done),
+                        target_lane=back(cars.target_lane, old_cars.target_lane),
+                        speed=jnp.where(hit_ahead, jnp.maximum(cars.speed, common_speed),
+                                        jnp.where(hit_by, 0.0, cars.speed)))
+    attempted = new_xy - jnp.stack([old.x, old.y])
+    objects = objects.replace(
+        box_xy=objects.box_xy + jnp.where(hit_box_car[:, None], attempted[None, :], 0.0),
+        box_s=objects.box_s + jnp.where(hit_box_car, jnp.linalg.norm(attempted), 0.0))
+    return kin, cars, objects, held

@@ -1,0 +1,80 @@
+"""Ablation of the trainer's deviations from the paper: each one reverted alone, then all of them.
+
+    python -m experiments.ablate_learning                     # lstc, seed 0, 3e6 steps per run
+    python -m experiments.ablate_learning --algo ppo_lag --total-steps 1e7
+
+Every variant is ``python -m lstc_jax.train`` with the defaults but the flags below, into
+``RUNS/VARIANT``; finished runs are reused, interrupted ones resumed. Each is evaluated with the
+paper's protocol (10 x 20 test episodes). Writes ``OUT/ablation_ALGO_table.md`` (with the
+command, the seed and the commit) and ``OUT/ablation_ALGO_curves.png``.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from experiments.reproduce_paper import _commit, summarise_run, train_one
+
+#: variant name -> (lstc_jax.train flags, what it reverts)
+VARIANTS = {
+    "default": ([], "this project's defaults"),
+    "sgd_dual": (["--dual-optimizer", "sgd"], "Eq. 10's plain gradient step on both multipliers"),
+    "no_penalty_scale": (["--penalty-scale", "none"], "Eq. 16 without the 1 + lambda divisor"),
+    "td0_targets": (["--value-target-lambda", "0"], "Eqs. 17-18's one-step TD targets"),
+    "no_margin": (["--validation-margin", "0"], "Eqs. 11-12's hinges at 0"),
+    "paper": (["--dual-optimizer", "sgd", "--penalty-scale", "none", "--value-target-lambda",
+               "0", "--validation-margin", "0"], "all four: the paper as printed"),
+}
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m experiments.ablate_learning",
+                                     description=__doc__.split("\n")[0])
+    parser.add_argument("--algo", default="lstc")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--total-steps", type=float, default=3e6)
+    parser.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=list(VARIANTS))
+    parser.add_argument("--runs", type=Path, default=Path("runs/ablation"))
+    parser.add_argument("--out", type=Path, default=Path("experiments/results"))
+    args = parser.parse_args(argv)
+    total = int(args.total_steps)
+    args.out.mkdir(parents=True, exist_ok=True)
+    rows = {}
+    for name in args.variants:
+        flags, _ = VARIANTS[name]
+        run_dir = args.runs / f"{args.algo}-{name}-seed{args.seed}-{total}"
+        train_one(args.algo, args.seed, total, run_dir, flags)
+        rows[name] = summarise_run(run_dir)
+    command = "python -m experiments.ablate_learning " + " ".join(
+        argv if argv is not None else sys.argv[1:])
+    lines = [f"# Ablation of {args.algo}'s deviations from the paper (SafeDrive-v1)", "",
+             f"`{command.strip()}` at commit `{_commit()}`; seed {args.seed}, {total:g} env steps "
+             "per run; evaluation on the unseen test maps, 10 groups x 20 episodes, mean ± std "
+             "over groups.", "",
+             "| variant | reverts | success | episode cost | episode reward | cumulative training "
+             "cost | final lambda_l | final lambda_s |", "|---|---|---|---|---|---|---|---|"]
+    for name, r in rows.items():
+        stats = json.loads((args.runs / f"{args.algo}-{name}-seed{args.seed}-{total}"
+                            / "eval.json").read_text())["statistics"]
+        pm = lambda k: f"{stats[k]['mean']:.2f} ± {stats[k]['std']:.2f}"  # noqa: E731
+        lines.append(f"| {name} | {VARIANTS[name][1]} | {pm('success_rate')} | "
+                     f"{pm('episode_cost')} | {pm('episode_reward')} | "
+                     f"{r['cumulative_training_cost']:,.0f} | {r['final_lambda_l']:.3f} | "
+                     f"{r['final_lambda_s']:.3f} |")
+    table = args.out / f"ablation_{args.algo}_table.md"
+    table.write_text("\n".join(lines) + "\n")
+    from envs.safedrive import viewer
+
+    viewer.plot_training_curves(
+        {name: [args.runs / f"{args.algo}-{name}-seed{args.seed}-{total}" / "metrics.csv"]
+         for name in rows}, args.out / f"ablation_{args.algo}_curves.png",
+        keys=("episode_reward", "success_rate", "episode_cost", "lambda_l"), smooth=5,
+        title=f"{args.algo} ablation, seed {args.seed}")
+    print(table.read_text())
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

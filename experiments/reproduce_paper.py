@@ -1,0 +1,164 @@
+"""The paper's main comparison (Table III, Fig. 5) on SafeDrive: algorithms x training seeds.
+
+    python -m experiments.reproduce_paper                       # ppo, ppo_lag, lstc x seeds 0 1 2
+    python -m experiments.reproduce_paper --algos lstc --seeds 0 --total-steps 2e6 --tag short
+
+Each run is ``python -m lstc_jax.train --algo A --seed S --total-steps N`` (every other setting
+at its default) into ``RUNS/A-seedS``; a finished run (``eval.json`` there) is reused and an
+interrupted one resumed, so rerunning the script continues where it stopped. Every run is then
+evaluated with the paper's protocol (10 groups x 20 episodes of the deterministic policy on the
+unseen test maps). The script writes, under ``OUT`` (default ``experiments/results``):
+
+* ``TAG_table.md``: per algorithm the mean and standard deviation over seeds of the success
+  rate, episode cost and episode reward (each seed's value being its mean over the 10 groups),
+  the cumulative training cost, the training feasible-state rate, the compute, next to the
+  paper's numbers; then one row per run; with the command, the seeds and the commit;
+* ``TAG_results.json``: the same numbers;
+* ``TAG_curves.png``: episode reward, success rate, episode cost, feasible-state rate, lambda_l
+  and lambda_s against env steps, mean and standard deviation over seeds.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+PAPER = {  # Table III of the paper, after 1e7 steps on unseen maps: (success, episode cost)
+    "ppo": ("0.71 ± 0.19", "15.25 ± 6.11"),
+    "ppo_lag": ("0.63 ± 0.12", "2.56 ± 0.89"),
+    "lstc": ("0.91 ± 0.11", "1.31 ± 1.02"),
+}
+CURVE_KEYS = ("episode_reward", "success_rate", "episode_cost", "feasible_rate", "lambda_l",
+              "lambda_s")
+
+
+def _commit() -> str:
+    try:
+        return subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
+                              text=True, check=True).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+def _rows(run_dir: Path) -> list[dict]:
+    with open(run_dir / "metrics.jsonl") as f:
+        return [json.loads(line) for line in f if line.strip()]
+
+
+def train_one(algo: str, seed: int, total_steps: int, run_dir: Path, extra: list[str]) -> None:
+    """Train (or resume, or reuse) one run folder."""
+    from lstc_jax.train import main as train_main
+
+    if (run_dir / "eval.json").is_file():
+        return
+    if (run_dir / "checkpoint.msgpack").is_file():
+        argv = ["--resume", str(run_dir), "--total-steps", str(total_steps)]
+    else:
+        argv = ["--algo", algo, "--seed", str(seed), "--total-steps", str(total_steps),
+                "--out", str(run_dir), *extra]
+    status = train_main([*argv, "--no-progress"])
+    if status != 0:
+        raise SystemExit(f"training {run_dir} ended with status {status}")
+
+
+def summarise_run(run_dir: Path) -> dict:
+    rows = _rows(run_dir)
+    evaluation = json.loads((run_dir / "eval.json").read_text())["statistics"]
+    return {
+        "run": run_dir.name,
+        "success": evaluation["success_rate"]["mean"],
+        "episode_cost": evaluation["episode_cost"]["mean"],
+        "episode_reward": evaluation["episode_reward"]["mean"],
+        "cumulative_training_cost": rows[-1]["cumulative_cost"],
+        "training_feasible_state_rate": float(np.mean([r["feasible_state_rate"] for r in rows])),
+        "final_lambda_l": rows[-1]["lambda_l"],
+        "final_lambda_s": rows[-1]["lambda_s"],
+        "env_steps": rows[-1]["env_steps"],
+        "train_minutes": sum(r["iteration_s"] for r in rows) / 60.0,
+    }
+
+
+def _mean_std(values) -> str:
+    values = np.asarray(values, float)
+    return f"{values.mean():.2f} ± {values.std():.2f}"
+
+
+def write_table(results: dict[str, list[dict]], path: Path, command: str, seeds, total_steps,
+                commit: str) -> None:
+    lines = [f"# SafeDrive-v1: {', '.join(results)} x seeds {' '.join(map(str, seeds))}", "",
+             f"`{command}` at commit `{commit}`; {total_steps:g} env steps per run; each run "
+             "evaluated on the unseen test maps, 10 groups x 20 episodes of the deterministic "
+             "policy; mean ± std over seeds (population std) of each seed's mean over groups.",
+             "",
+             "| algorithm | success | episode cost | episode reward | cumulative training cost "
+             "| training feasible-state rate | minutes per run | paper success | paper cost |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    for algo, runs in results.items():
+        paper = PAPER.get(algo, ("-", "-"))
+        lines.append(
+            f"| {algo} | {_mean_std([r['success'] for r in runs])} "
+            f"| {_mean_std([r['episode_cost'] for r in runs])} "
+            f"| {_mean_std([r['episode_reward'] for r in runs])} "
+            f"| {np.mean([r['cumulative_training_cost'] for r in runs]):,.0f} "
+            f"| {np.mean([r['training_feasible_state_rate'] for r in runs]):.3f} "
+            f"| {np.mean([r['train_minutes'] for r in runs]):.1f} | {paper[0]} | {paper[1]} |")
+    lines += ["", "| run | success | episode cost | episode reward | cumulative training cost | "
+              "final lambda_l | final lambda_s | minutes |", "|---|---|---|---|---|---|---|---|"]
+    for runs in results.values():
+        for r in runs:
+            lines.append(f"| {r['run']} | {r['success']:.3f} | {r['episode_cost']:.2f} "
+                         f"| {r['episode_reward']:.1f} | {r['cumulative_training_cost']:,.0f} "
+                         f"| {r['final_lambda_l']:.3f} | {r['final_lambda_s']:.3f} "
+                         f"| {r['train_minutes']:.1f} |")
+    path.write_text("\n".join(lines) + "\n")
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m experiments.reproduce_paper",
+                                     description=__doc__.split("\n")[0])
+    parser.add_argument("--algos", nargs="+", default=["ppo", "ppo_lag", "lstc"])
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    parser.add_argument("--total-steps", type=float, default=1e7)
+    parser.add_argument("--runs", type=Path, default=Path("runs/paper"))
+    parser.add_argument("--out", type=Path, default=Path("experiments/results"))
+    parser.add_argument("--tag", default="main", help="prefix of the output files")
+    parser.add_argument("--train-flag", action="append", default=[], metavar="FLAG=VALUE",
+                        help="extra lstc_jax.train flag for every run, e.g. --train-flag "
+                             "--cost-limit=2 (repeatable)")
+    args = parser.parse_args(argv)
+    total_steps = int(args.total_steps)
+    extra = [part for flag in args.train_flag for part in flag.split("=", 1)]
+    args.out.mkdir(parents=True, exist_ok=True)
+    started = time.perf_counter()
+    results: dict[str, list[dict]] = {}
+    for algo in args.algos:
+        for seed in args.seeds:
+            run_dir = args.runs / f"{algo}-seed{seed}"
+            train_one(algo, seed, total_steps, run_dir, extra)
+            results.setdefault(algo, []).append(summarise_run(run_dir))
+    command = "python -m experiments.reproduce_paper " + " ".join(argv if argv is not None
+                                                                  else sys.argv[1:])
+    commit = _commit()
+    write_table(results, args.out / f"{args.tag}_table.md", command.strip(), args.seeds,
+                total_steps, commit)
+    (args.out / f"{args.tag}_results.json").write_text(json.dumps(
+        {"command": command.strip(), "commit": commit, "seeds": args.seeds,
+         "total_steps": total_steps, "results": results}, indent=1) + "\n")
+    from envs.safedrive import viewer
+
+    viewer.plot_training_curves(
+        {algo: [args.runs / f"{algo}-seed{s}" / "metrics.csv" for s in args.seeds]
+         for algo in args.algos}, args.out / f"{args.tag}_curves.png", keys=CURVE_KEYS,
+        band="std", smooth=5, title=f"SafeDrive-v1, seeds {' '.join(map(str, args.seeds))}")
+    print((args.out / f"{args.tag}_table.md").read_text())
+    print(f"done in {(time.perf_counter() - started) / 60:.1f} min", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
