@@ -1,6 +1,8 @@
 """Ablation of the trainer's deviations from the paper: each one reverted alone, then all of them.
 
     python -m experiments.ablate_learning                     # lstc, seed 0, 3e6 steps per run
+    python -m experiments.ablate_learning --total-steps 2e6 --variants default lambda_s_step \
+        cost_limit_1 sgd_dual td0_targets paper
     python -m experiments.ablate_learning --algo ppo_lag --total-steps 1e7
 
 Every variant is ``python -m lstc_jax.train`` with the defaults but the flags below, into
@@ -20,12 +22,15 @@ from experiments.reproduce_paper import _commit, summarise_run, train_one
 #: variant name -> (lstc_jax.train flags, what it reverts)
 VARIANTS = {
     "default": ([], "this project's defaults"),
+    "lambda_s_step": (["--alpha-s", "0.01"], "Table II's dual step on lambda_s (alpha_s 0.01)"),
+    "cost_limit_1": (["--cost-limit", "1"], "the last release's b = 1"),
     "sgd_dual": (["--dual-optimizer", "sgd"], "Eq. 10's plain gradient step on both multipliers"),
     "no_penalty_scale": (["--penalty-scale", "none"], "Eq. 16 without the 1 + lambda divisor"),
     "td0_targets": (["--value-target-lambda", "0"], "Eqs. 17-18's one-step TD targets"),
     "no_margin": (["--validation-margin", "0"], "Eqs. 11-12's hinges at 0"),
-    "paper": (["--dual-optimizer", "sgd", "--penalty-scale", "none", "--value-target-lambda",
-               "0", "--validation-margin", "0"], "all four: the paper as printed"),
+    "paper": (["--alpha-s", "0.01", "--cost-limit", "1", "--dual-optimizer", "sgd",
+               "--penalty-scale", "none", "--value-target-lambda", "0", "--validation-margin",
+               "0"], "all of them: the paper as printed, with the last release's b = 1"),
 }
 
 

@@ -2,6 +2,7 @@
 
     python -m experiments.reproduce_paper                       # ppo, ppo_lag, lstc x seeds 0 1 2
     python -m experiments.reproduce_paper --algos lstc --seeds 0 --total-steps 2e6 --tag short
+    python -m experiments.reproduce_paper --algo-seeds ppo=0     # ppo with seed 0 only
 
 Each run is ``python -m lstc_jax.train --algo A --seed S --total-steps N`` (every other setting
 at its default) into ``RUNS/A-seedS``; a finished run (``eval.json`` there) is reused and an
@@ -88,20 +89,21 @@ def _mean_std(values) -> str:
     return f"{values.mean():.2f} ± {values.std():.2f}"
 
 
-def write_table(results: dict[str, list[dict]], path: Path, command: str, seeds, total_steps,
-                commit: str) -> None:
-    lines = [f"# SafeDrive-v1: {', '.join(results)} x seeds {' '.join(map(str, seeds))}", "",
+def write_table(results: dict[str, list[dict]], path: Path, command: str,
+                seeds: dict[str, list[int]], total_steps, commit: str) -> None:
+    lines = ["# SafeDrive-v1: " + "; ".join(f"{a} seeds {' '.join(map(str, s))}"
+                                           for a, s in seeds.items()), "",
              f"`{command}` at commit `{commit}`; {total_steps:g} env steps per run; each run "
              "evaluated on the unseen test maps, 10 groups x 20 episodes of the deterministic "
              "policy; mean ± std over seeds (population std) of each seed's mean over groups.",
              "",
-             "| algorithm | success | episode cost | episode reward | cumulative training cost "
-             "| training feasible-state rate | minutes per run | paper success | paper cost |",
-             "|---|---|---|---|---|---|---|---|---|"]
+             "| algorithm | seeds | success | episode cost | episode reward | cumulative training "
+             "cost | training feasible-state rate | minutes per run | paper success | paper cost |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
     for algo, runs in results.items():
         paper = PAPER.get(algo, ("-", "-"))
         lines.append(
-            f"| {algo} | {_mean_std([r['success'] for r in runs])} "
+            f"| {algo} | {len(runs)} | {_mean_std([r['success'] for r in runs])} "
             f"| {_mean_std([r['episode_cost'] for r in runs])} "
             f"| {_mean_std([r['episode_reward'] for r in runs])} "
             f"| {np.mean([r['cumulative_training_cost'] for r in runs]):,.0f} "
@@ -127,34 +129,42 @@ def main(argv=None) -> int:
     parser.add_argument("--runs", type=Path, default=Path("runs/paper"))
     parser.add_argument("--out", type=Path, default=Path("experiments/results"))
     parser.add_argument("--tag", default="main", help="prefix of the output files")
+    parser.add_argument("--algo-seeds", action="append", default=[], metavar="ALGO=S,S",
+                        help="seeds of one algorithm instead of --seeds, e.g. ppo=0 (repeatable)")
     parser.add_argument("--train-flag", action="append", default=[], metavar="FLAG=VALUE",
                         help="extra lstc_jax.train flag for every run, e.g. --train-flag "
                              "--cost-limit=2 (repeatable)")
     args = parser.parse_args(argv)
     total_steps = int(args.total_steps)
     extra = [part for flag in args.train_flag for part in flag.split("=", 1)]
+    seeds_of = {algo: list(args.seeds) for algo in args.algos}
+    for item in args.algo_seeds:
+        algo, _, seeds = item.partition("=")
+        if algo not in seeds_of or not seeds:
+            parser.error(f"--algo-seeds {item!r}: expected ALGO=S[,S...] with ALGO in --algos")
+        seeds_of[algo] = [int(s) for s in seeds.split(",")]
     args.out.mkdir(parents=True, exist_ok=True)
     started = time.perf_counter()
     results: dict[str, list[dict]] = {}
     for algo in args.algos:
-        for seed in args.seeds:
+        for seed in seeds_of[algo]:
             run_dir = args.runs / f"{algo}-seed{seed}"
             train_one(algo, seed, total_steps, run_dir, extra)
             results.setdefault(algo, []).append(summarise_run(run_dir))
     command = "python -m experiments.reproduce_paper " + " ".join(argv if argv is not None
                                                                   else sys.argv[1:])
     commit = _commit()
-    write_table(results, args.out / f"{args.tag}_table.md", command.strip(), args.seeds,
+    write_table(results, args.out / f"{args.tag}_table.md", command.strip(), seeds_of,
                 total_steps, commit)
     (args.out / f"{args.tag}_results.json").write_text(json.dumps(
-        {"command": command.strip(), "commit": commit, "seeds": args.seeds,
+        {"command": command.strip(), "commit": commit, "seeds": seeds_of,
          "total_steps": total_steps, "results": results}, indent=1) + "\n")
     from envs.safedrive import viewer
 
     viewer.plot_training_curves(
-        {algo: [args.runs / f"{algo}-seed{s}" / "metrics.csv" for s in args.seeds]
+        {algo: [args.runs / f"{algo}-seed{s}" / "metrics.csv" for s in seeds_of[algo]]
          for algo in args.algos}, args.out / f"{args.tag}_curves.png", keys=CURVE_KEYS,
-        band="std", smooth=5, title=f"SafeDrive-v1, seeds {' '.join(map(str, args.seeds))}")
+        band="std", smooth=5, title="SafeDrive-v1, mean ± std over seeds")
     print((args.out / f"{args.tag}_table.md").read_text())
     print(f"done in {(time.perf_counter() - started) / 60:.1f} min", file=sys.stderr)
     return 0

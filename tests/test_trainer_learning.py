@@ -83,3 +83,34 @@ def test_ppo_solves_gymnax_cartpole_within_5e5_steps():
     results = trainer.evaluate(state.params, jax.random.PRNGKey(7), env.default_params, 100, 500)
     assert float(np.mean(results.reward)) >= 475.0, (np.mean(results.reward),
                                                       history[-1]["episode_return"])
+
+
+# Measured on this project's CI machine (jax 0.9.2): the default LSTC run at 2e6 steps, seed 0,
+# evaluated on 10 x 20 test episodes: success 0.455 ± 0.129, episode cost 3.79 ± 4.00
+# (experiments/results/ablation_lstc_table.md, variant "default"). The last release's trainer:
+# success 0.00 at 1.3e6 steps (peak 0.13), episode cost 110-125, then 1.0 from leaving the road.
+MIN_SUCCESS_2E6 = 0.25
+MAX_COST_2E6 = 10.0
+
+
+@pytest.mark.slow
+def test_default_lstc_learns_to_drive_safedrive_in_2e6_steps(tmp_path):
+    """``python -m lstc_jax.train`` on its defaults (LSTC on SafeDrive-v1), cut at 2e6 steps and
+    evaluated on 2 x 20 unseen test episodes. The last release's trainer and contact model, run
+    the same way, never exceeded 0.13 success (0.00 at its end) and ended with lambda_l near 35;
+    the thresholds below sit between what that trainer reached and what this one measured
+    (README, "Does it learn?")."""
+    from lstc_jax.metrics_log import read_jsonl
+    from lstc_jax.train import main
+
+    out = tmp_path / "lstc"
+    assert main(["--total-steps", "2e6", "--eval-groups", "2", "--no-progress",
+                 "--out", str(out)]) == 0
+    import json
+
+    stats = json.loads((out / "eval.json").read_text())["statistics"]
+    rows = read_jsonl(out / "metrics.jsonl")
+    assert stats["success_rate"]["mean"] >= MIN_SUCCESS_2E6, stats
+    assert stats["episode_cost"]["mean"] <= MAX_COST_2E6, stats
+    assert rows[-1]["lambda_l"] < 10.0  # no wind-up
+    assert max(r["reset_repeats"] for r in rows) == 0
