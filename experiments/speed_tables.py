@@ -11,25 +11,30 @@ import json
 import sys
 
 
-def env_table(rows: list[dict]) -> str:
-    lines = ["| env | churn | envs | devices | steps/s | ms per step | episode ends per step | "
-             "compile (s) | peak RSS (MB) |", "|---|---|---|---|---|---|---|---|---|"]
-    for r in rows:
-        lines.append(f"| {r['env']} | {r.get('churn', 'low')} | {r['num_envs']} | {r['devices']} "
-                     f"| {r['steps_per_s']:,.0f} | {r['step_ms']:.2f} "
-                     f"| {r['episode_ends_per_step']} | {r['compile_s']:.0f} "
-                     f"| {r['peak_rss_mb']:,.0f} |")
-    return "\n".join(lines)
+#: (header, how to print the row's value) per column.
+ENV_COLUMNS = (
+    ("env", lambda r: r["env"]), ("churn", lambda r: r.get("churn", "low")),
+    ("envs", lambda r: r["num_envs"]), ("devices", lambda r: r["devices"]),
+    ("steps/s", lambda r: f"{r['steps_per_s']:,.0f}"), ("ms per step", lambda r: f"{r['step_ms']:.2f}"),
+    ("episode ends per step", lambda r: r["episode_ends_per_step"]),
+    ("compile (s)", lambda r: f"{r['compile_s']:.0f}"),
+    ("peak RSS (MB)", lambda r: f"{r['peak_rss_mb']:,.0f}"),
+)
+TRAIN_COLUMNS = (
+    ("algo", lambda r: r["algo"]), ("churn", lambda r: r.get("churn", "low")),
+    ("episode ends per step", lambda r: r.get("episode_ends_per_step", "-")),
+    ("env steps/s", lambda r: f"{r['steps_per_s']:,.0f}"),
+    ("iteration (s)", lambda r: f"{r['iteration_s']:.3f}"),
+    ("rollout (s)", lambda r: f"{r['rollout_s']:.3f}"), ("update (s)", lambda r: f"{r['update_s']:.3f}"),
+    ("compile (s)", lambda r: f"{r['compile_s']:.0f}"),
+    ("10^7 steps (min)", lambda r: f"{r['minutes_per_1e7_steps']:.1f}"),
+)
 
 
-def train_table(rows: list[dict]) -> str:
-    lines = ["| algo | churn | episode ends per step | env steps/s | iteration (s) | rollout (s) | "
-             "update (s) | compile (s) | 10^7 steps (min) |", "|---|---|---|---|---|---|---|---|---|"]
-    for r in rows:
-        lines.append(f"| {r['algo']} | {r.get('churn', 'low')} | {r.get('episode_ends_per_step', '-')} "
-                     f"| {r['steps_per_s']:,.0f} | {r['iteration_s']:.3f} | {r['rollout_s']:.3f} "
-                     f"| {r['update_s']:.3f} | {r['compile_s']:.0f} "
-                     f"| {r['minutes_per_1e7_steps']:.1f} |")
+def table(rows: list[dict], columns) -> str:
+    """A Markdown table of ``rows`` with ``columns``."""
+    lines = ["| " + " | ".join(h for h, _ in columns) + " |", "|" + "---|" * len(columns)]
+    lines += ["| " + " | ".join(str(f(r)) for _, f in columns) + " |" for r in rows]
     return "\n".join(lines)
 
 
@@ -42,9 +47,9 @@ def main(paths: list[str]) -> int:
                     row = json.loads(line)
                     (train_rows if "rollout_s" in row else env_rows).append(row)
     if env_rows:
-        print(env_table(env_rows) + "\n")
+        print(table(env_rows, ENV_COLUMNS) + "\n")
     if train_rows:
-        print(train_table(train_rows))
+        print(table(train_rows, TRAIN_COLUMNS))
     return 0
 
 
