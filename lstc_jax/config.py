@@ -41,10 +41,10 @@ Where the paper is silent, and what we chose (and why):
   1.0 value outputs) as CleanRL. The validation net B_phi is the same 2x64 tanh MLP over the
   flattened window of n+1 observations.
 * ``cost_limit = 3.0`` (b, in cost units per episode): the paper gives none. OmniSafe's
-  SafeMetaDrive config uses 0, which makes lambda_l grow for as long as any cost occurs. With
-  b = 1 (the last release's choice) the constraint was out of reach of the stochastic training
-  policy (one cone passed costs 4-17 steps), lambda_l grew without bound and the policy learned
-  to leave the road (an exit costs exactly 1); at b = 3 lambda_l settles (see the README).
+  SafeMetaDrive config uses 0, which makes lambda_l grow for as long as any cost occurs. b = 1
+  (the last release's choice) is the cost of a single road exit, so leaving the road meets it
+  exactly; b = 3 leaves room for a driving policy (one cone passed costs 4-17 steps). In the
+  README's 1e7-step runs the constraint stayed violated at b = 3 too (see its known limits).
 * J_c is the mean cost of the last ``cost_window_episodes = 100`` finished episodes (OmniSafe's
   window). Before any episode has finished, J_c is taken to equal b, so the long-term dual step
   is a no-op instead of a NaN (the OmniSafe bug in ``safe-rl.md`` section 4).
