@@ -81,11 +81,10 @@ from typing import Any
 import jax.numpy as jnp
 from flax import struct
 
+from lstc_jax.dual import DUAL_OPTIMIZERS
+from lstc_jax.losses import PENALTY_SCALES
+
 ALGORITHMS = ("ppo", "ppo_lag", "lstc", "lstc_short")
-DUAL_OPTIMIZERS = ("sgd", "adam")
-#: How the penalised advantage of Eq. 16 is scaled: "none" as printed, or OmniSafe's
-#: ``(A - lambda_l A_c - lambda_s B) / (1 + lambda_l + lambda_s)``.
-PENALTY_SCALES = ("none", "one_plus_lambda")
 
 
 @dataclasses.dataclass(frozen=True)

@@ -10,6 +10,10 @@ import jax.numpy as jnp
 
 from lstc_jax.windows import FEASIBLE, INFEASIBLE
 
+#: How the penalised advantage of Eq. 16 is scaled: "none" as printed, or OmniSafe's
+#: ``(A - lambda_l A_c - lambda_s B) / (1 + lambda_l + lambda_s)``.
+PENALTY_SCALES = ("none", "one_plus_lambda")
+
 
 def masked_mean(x: jax.Array, mask: jax.Array) -> jax.Array:
     """Mean of ``x`` over entries where ``mask`` is true; 0 when none is."""
@@ -36,8 +40,8 @@ def penalized_advantage(
     penalized = advantage - lambda_l * cost_advantage - lambda_s * validation
     if scale == "one_plus_lambda":
         return penalized / (1.0 + lambda_l + lambda_s)
-    if scale != "none":
-        raise ValueError(f"penalty scale must be 'none' or 'one_plus_lambda', got {scale!r}")
+    if scale not in PENALTY_SCALES:
+        raise ValueError(f"penalty scale must be one of {', '.join(PENALTY_SCALES)}, got {scale!r}")
     return penalized
 
 
