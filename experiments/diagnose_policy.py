@@ -2,7 +2,7 @@
 
     python -m experiments.diagnose_policy --checkpoint runs/ppo-seed0 [--episodes 200] [--maps test]
 
-Runs the deterministic policy of a run folder's checkpoint on the env's test (or training) maps
+Runs the deterministic policy (``--policy sample``: sampled actions) of a run folder's checkpoint on the env's test (or training) maps
 and prints, over the episodes: how they end (arrival, out of road, time limit), crash steps per
 episode split into vehicle and object contacts, the longest contact run, the mean speed, and the
 share of the cost from each source. Only the network parameters are read from the checkpoint, so
@@ -35,30 +35,47 @@ def load_params(directory: Path, networks, env):
     return serialization.from_state_dict(template, payload["state"]["params"])
 
 
-def rollout(networks, params, env, env_params, num_episodes: int, max_steps: int, seed: int):
+def rollout(networks, params, env, env_params, num_episodes: int, max_steps: int, seed: int,
+            sample: bool = False):
     """Per-step flags of ``num_episodes`` deterministic episodes: dict of (T, N) numpy arrays."""
 
     def run(key):
+        action_key = jax.random.fold_in(key, 1)
         states, ts = jax.vmap(env.reset, in_axes=(0, None))(jax.random.split(key, num_episodes),
                                                              env_params)
 
-        def body(carry, _):
+        def body(carry, t):
             states, obs, running = carry
-            action = nets_lib.deterministic_action(networks, params, obs)
+            if sample:
+                _, action, _ = nets_lib.sample_action(networks, params, obs,
+                                                      jax.random.fold_in(action_key, t))
+            else:
+                action = nets_lib.deterministic_action(networks, params, obs)
             states, ts = jax.vmap(env.step, in_axes=(0, 0, None))(states, action, env_params)
             info = ts.info
             road = jax.vmap(road_view, in_axes=(None, 0))(env_params.maps, states.map_index)
             seg = states.ego.seg
             block = jnp.take_along_axis(road.block, seg[:, None], 1)[:, 0]
             kind = jnp.take_along_axis(road.block_kind, jnp.maximum(block, 0)[:, None], 1)[:, 0]
-            out = dict(running=running, block_kind=kind, cost=ts.cost, crash_vehicle=info.crash_vehicle,
+            ego_xy = jnp.stack([states.ego.kin.x, states.ego.kin.y], -1)[:, None, :]
+            objects = states.objects
+            box_gap = jnp.where(objects.box_valid,
+                                jnp.linalg.norm(objects.box_xy - ego_xy, axis=-1), jnp.inf)
+            circle_gap = jnp.where(objects.circle_valid,
+                                   jnp.linalg.norm(objects.circle_xy - ego_xy, axis=-1), jnp.inf)
+            width = jnp.take_along_axis(road.road_width, seg[:, None], 1)[:, 0]
+            out = dict(running=running, block_kind=kind,
+                       object_distance=jnp.minimum(box_gap.min(-1), circle_gap.min(-1)),
+                       left_half=states.ego.d < 0.5 * width,
+                       lateral=states.ego.d / width,
+                       curvature=jnp.take_along_axis(road.curvature, seg[:, None], 1)[:, 0], cost=ts.cost, crash_vehicle=info.crash_vehicle,
                        crash_object=info.crash_object, out_of_road=info.out_of_road,
                        arrive=info.arrive_dest, truncated=ts.truncated, speed=info.speed_kmh,
                        completion=info.route_completion, feasibility=info.feasibility)
             return (states, ts.obs, running & ~ts.done), out
 
-        _, out = jax.lax.scan(body, (states, ts.obs, jnp.ones(num_episodes, bool)), None,
-                              length=max_steps)
+        _, out = jax.lax.scan(body, (states, ts.obs, jnp.ones(num_episodes, bool)),
+                              jnp.arange(max_steps))
         return out
 
     return {k: np.asarray(v) for k, v in jax.jit(run)(jax.random.key(seed)).items()}
@@ -89,6 +106,8 @@ def summarise(out: dict[str, np.ndarray]) -> dict[str, float]:
     exit_kinds = out["block_kind"][exits]
     by_block = {BLOCK_IDS.get(int(k), str(int(k))): int((exit_kinds == k).sum())
                 for k in np.unique(exit_kinds)}
+    exit_distance = out["object_distance"][exits]
+    exit_speed = out["speed"][exits]
     crash_kinds = out["block_kind"][m("crash_vehicle") | m("crash_object")]
     crash_by_block = {BLOCK_IDS.get(int(k), str(int(k))): int((crash_kinds == k).sum())
                       for k in np.unique(crash_kinds)}
@@ -110,6 +129,9 @@ def summarise(out: dict[str, np.ndarray]) -> dict[str, float]:
         "route_completion": float(completion.mean()),
         "exits_by_block": by_block,
         "crash_steps_by_block": crash_by_block,
+        "exits_within_30m_of_an_accident_object": int((exit_distance < 30.0).sum()),
+        "exits_on_the_left_half": int(out["left_half"][exits].sum()),
+        "exit_speed_kmh_mean": float(exit_speed.mean()) if exits.any() else float("nan"),
         "feasible_state_rate": float(((out["feasibility"] == 1) & live).sum() / max(live.sum(), 1)),
     }
 
@@ -122,13 +144,19 @@ def main(argv=None) -> int:
     parser.add_argument("--maps", choices=("test", "train"), default="test")
     parser.add_argument("--env", help="env id (default: the run's)")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--policy", choices=("mean", "sample"), default="mean",
+                        help="the mean action (as the evaluation) or actions sampled as in training")
+    parser.add_argument("--dump", type=Path, help="also save the per-step arrays (npz) here")
     args = parser.parse_args(argv)
-    static, _, run = read_config(args.checkpoint)
+    static, _, run = read_config(args.checkpoint, any_format=True)
     spec = make_env(args.env or run.env)
     networks = nets_lib.make_networks(static, spec.env.action_size)
     params = load_params(args.checkpoint, networks, spec.env)
     env_params = spec.test_params if args.maps == "test" else spec.train_params
-    out = rollout(networks, params, spec.env, env_params, args.episodes, args.max_steps, args.seed)
+    out = rollout(networks, params, spec.env, env_params, args.episodes, args.max_steps, args.seed,
+                  sample=args.policy == "sample")
+    if args.dump is not None:
+        np.savez_compressed(args.dump, **out)
     print(json.dumps({"checkpoint": str(args.checkpoint), "env": spec.name, "maps": args.maps,
                       **summarise(out)}, indent=1))
     return 0

@@ -48,6 +48,13 @@ Where the paper is silent, and what we chose (and why):
 * J_c is the mean cost of the last ``cost_window_episodes = 100`` finished episodes (OmniSafe's
   window). Before any episode has finished, J_c is taken to equal b, so the long-term dual step
   is a no-op instead of a NaN (the OmniSafe bug in ``safe-rl.md`` section 4).
+* ``cost_estimate = "episodes"`` and ``cost_normalization = "none"`` (OmniSafe's J_c and its
+  default outside SafeMetaDrive). ``--cost-estimate batch_rate`` takes J_c as the batch's cost
+  per step times the mean episode length, so episodes that are still paying count at once;
+  ``--cost-normalization running_std`` divides the costs the cost critic sees by their running
+  standard deviation (OmniSafe's SafeMetaDrive config sets ``cost_normalize``). ``--dual-optimizer
+  pid`` is Stooke et al.'s PID Lagrangian with ``alpha`` as K_i and ``--pid-kp``, ``--pid-kd``
+  (OmniSafe's CPPO-PID gains 0.1 and 0.01).
 * The short-term violation driving lambda_s is the batch mean of B_phi over every window that
   stays inside one episode and one rollout: the gradient of Eq. 9 with respect to lambda_s, as
   Eq. 10 steps it (lambda_s falls when the batch is judged feasible, never below 0).
@@ -81,10 +88,11 @@ from typing import Any
 import jax.numpy as jnp
 from flax import struct
 
-from lstc_jax.dual import DUAL_OPTIMIZERS
+from lstc_jax.dual import COST_ESTIMATES, DUAL_OPTIMIZERS
 from lstc_jax.losses import PENALTY_SCALES
 
 ALGORITHMS = ("ppo", "ppo_lag", "lstc", "lstc_short")
+COST_NORMALIZATIONS = ("none", "running_std")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -105,8 +113,15 @@ class StaticConfig:
       num_hidden_layers: hidden layers of every network.
       cost_window_episodes: how many recently finished episodes J_c (and the logged episode
         statistics) average over.
-      dual_optimizer: ``"sgd"`` (the paper's Eq. 10 step) or ``"adam"`` (OmniSafe, SafePO) for
-        both multipliers; see ``lstc_jax.dual``.
+      dual_optimizer: ``"sgd"`` (the paper's Eq. 10 step), ``"adam"`` (OmniSafe, SafePO) or
+        ``"pid"`` (Stooke et al.'s PID Lagrangian) for both multipliers; see ``lstc_jax.dual``.
+      cost_estimate: the J_c the long-term dual step compares with b: ``"episodes"`` (mean cost
+        of the last ``cost_window_episodes`` finished episodes, OmniSafe) or ``"batch_rate"``
+        (the batch's cost per step times the window's mean episode length, so unfinished
+        episodes count as they pay).
+      cost_normalization: ``"none"`` or ``"running_std"`` (OmniSafe's ``cost_normalize``: the
+        per-step costs that the cost value net and the cost advantages see are divided by
+        their running standard deviation; J_c stays in raw cost units).
       penalty_scale: ``"none"`` (Eq. 16 as printed) or ``"one_plus_lambda"`` (OmniSafe: the
         penalised advantage divided by ``1 + lambda_l + lambda_s``).
     """
@@ -122,6 +137,8 @@ class StaticConfig:
     cost_window_episodes: int = 100
     dual_optimizer: str = "adam"
     penalty_scale: str = "one_plus_lambda"
+    cost_estimate: str = "episodes"
+    cost_normalization: str = "none"
 
     @property
     def batch_size(self) -> int:
@@ -160,9 +177,11 @@ class Hyperparams:
       lambda_s_init: initial short-term multiplier.
       lambda_l_init: initial long-term multiplier.
       alpha_s: short-term dual step size.
-      alpha_l: long-term dual step size.
+      alpha_l: long-term dual step size (the integral gain K_i of the pid optimiser).
       cost_limit: b, the bound on the mean episode cost (cost units per episode).
       validation_margin: hinge margin of the validation loss (0: Eqs. 11-12 as printed).
+      pid_kp, pid_kd: proportional and derivative gains of the pid dual optimiser (OmniSafe's
+        CPPO-PID defaults; unused by sgd and adam).
     """
 
     learning_rate: Any = 3e-4
@@ -180,6 +199,8 @@ class Hyperparams:
     alpha_l: Any = 0.025
     cost_limit: Any = 3.0
     validation_margin: Any = 1.0
+    pid_kp: Any = 0.1
+    pid_kd: Any = 0.01
 
 
 HYPERPARAM_NAMES = tuple(f.name for f in dataclasses.fields(Hyperparams))
@@ -201,6 +222,8 @@ HYPERPARAM_RANGES: dict[str, tuple[float, float, bool, bool]] = {
     "alpha_l": (0.0, math.inf, True, False),
     "cost_limit": (0.0, math.inf, True, False),
     "validation_margin": (0.0, math.inf, True, False),
+    "pid_kp": (0.0, math.inf, True, False),
+    "pid_kd": (0.0, math.inf, True, False),
 }
 
 
@@ -259,6 +282,11 @@ def validate_static(config: StaticConfig) -> StaticConfig:
     if config.dual_optimizer not in DUAL_OPTIMIZERS:
         raise ValueError(f"dual_optimizer must be one of {', '.join(DUAL_OPTIMIZERS)}, "
                          f"got {config.dual_optimizer!r}")
+    for name, allowed in (("cost_estimate", COST_ESTIMATES),
+                          ("cost_normalization", COST_NORMALIZATIONS)):
+        if getattr(config, name) not in allowed:
+            raise ValueError(f"{name} must be one of {', '.join(allowed)}, "
+                             f"got {getattr(config, name)!r}")
     if config.penalty_scale not in PENALTY_SCALES:
         raise ValueError(f"penalty_scale must be one of {', '.join(PENALTY_SCALES)}, "
                          f"got {config.penalty_scale!r}")

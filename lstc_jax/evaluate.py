@@ -1,7 +1,8 @@
 """``python -m lstc_jax.evaluate --checkpoint DIR``: evaluate a trained policy as the paper does.
 
 Loads the run folder's ``config.json`` and ``checkpoint.msgpack``, runs ``--groups`` groups of
-``--episodes`` episodes with the deterministic policy (paper section V-C: 10 groups of 20) on the
+``--episodes`` episodes with the deterministic policy (``--policy sample``: actions sampled as
+in training; the paper does not say which) (paper section V-C: 10 groups of 20) on the
 unseen test maps (default), the training maps, or the maps of a seed range, prints success rate,
 episode cost and episode reward (mean and std over groups) and writes them as Markdown
 (``eval-<maps>.md``, plus ``.json``) into ``--out`` (default: the run folder).
@@ -24,7 +25,7 @@ from typing import Sequence
 import jax
 
 from lstc_jax import checkpoint as ckpt
-from lstc_jax.evaluation import METRICS, group_statistics
+from lstc_jax.evaluation import EVAL_POLICIES, METRICS, group_statistics
 
 
 def _seed_range(text: str) -> range:
@@ -62,6 +63,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--episodes", type=_positive, default=20, help="episodes per group (20)")
     p.add_argument("--max-steps", type=_positive, default=1000, help="steps before an episode is cut")
     p.add_argument("--seed", type=int, default=0, help="PRNG seed of the evaluation episodes")
+    p.add_argument("--policy", choices=EVAL_POLICIES, default="mean",
+                   help="act with the policy's mean action (default) or sample as in training")
     p.add_argument("--out", type=Path, help="folder for the Markdown/JSON table (default: DIR)")
     p.add_argument("--gif", type=Path, help="render one episode to this GIF")
     p.add_argument("--plot", type=Path, help="trajectory figure (PNG) of episodes on one map")
@@ -85,7 +88,7 @@ def load_run(directory: Path):
 
 
 def markdown_table(stats, title: str, groups: int, episodes: int) -> str:
-    lines = [f"### {title}", "", f"{groups} groups x {episodes} episodes, deterministic policy; "
+    lines = [f"### {title}", "", f"{groups} groups x {episodes} episodes; "
              "mean ± std over groups.", "", "| metric | mean | std |", "|---|---|---|"]
     for key, label in METRICS:
         lines.append(f"| {label} | {stats[key]['mean']:.3f} | {stats[key]['std']:.3f} |")
@@ -119,12 +122,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     key = jax.random.key(args.seed)
     results = trainer.evaluate(state.params, key, env_params, args.groups * args.episodes,
-                               args.max_steps)
+                               args.max_steps, args.policy)
     stats = group_statistics(results, args.groups)
-    title = f"{static.algo} on {spec.name}, {maps_name}"
+    title = f"{static.algo} on {spec.name}, {maps_name}, {args.policy} policy"
     table = markdown_table(stats, title, args.groups, args.episodes)
     print(table)
-    stem = "eval-" + maps_name.replace(" ", "-")
+    stem = "eval-" + maps_name.replace(" ", "-") + ("-sampled" if args.policy == "sample" else "")
     (out / f"{stem}.md").write_text(table)
     (out / f"{stem}.json").write_text(json.dumps({"title": title, "statistics": stats}, indent=2))
     print(f"wrote {out / (stem + '.md')}")

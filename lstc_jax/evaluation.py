@@ -1,8 +1,9 @@
-"""Deterministic evaluation, as the paper reports it (section V-C).
+"""Evaluation, as the paper reports it (section V-C).
 
 ``groups x episodes_per_group`` episodes run side by side, one per env, each from its own reset
 (SafeDrive's reset draws a map from the bank in its params, so passing ``test_params`` evaluates on
-the unseen maps), with the mean action of the policy. An episode still running after
+the unseen maps), with the mean action of the policy (``policy="mean"``, the default) or actions
+sampled from it as in training (``policy="sample"``; the paper does not say which). An episode still running after
 ``max_steps`` steps is cut there. Per group the success rate, mean episode cost and mean episode
 reward are computed; the table reports their mean and standard deviation over the groups
 (population std, ddof = 0).
@@ -19,6 +20,7 @@ from flax import struct
 from lstc_jax import networks as nets_lib
 from lstc_jax.rollout import info_field
 
+EVAL_POLICIES = ("mean", "sample")
 METRICS = (("success_rate", "success rate"), ("episode_cost", "episode cost"),
            ("episode_reward", "episode reward"), ("episode_length", "episode length"))
 
@@ -33,11 +35,15 @@ class EpisodeResults:
     success: jax.Array
 
 
-def make_evaluator(networks: nets_lib.Networks, env: Any, num_episodes: int, max_steps: int):
+def make_evaluator(networks: nets_lib.Networks, env: Any, num_episodes: int, max_steps: int,
+                   policy: str = "mean"):
     """``evaluate(params, key, env_params) -> EpisodeResults`` (pure, jit it)."""
+    if policy not in EVAL_POLICIES:
+        raise ValueError(f"eval policy must be one of {', '.join(EVAL_POLICIES)}, got {policy!r}")
 
     def evaluate(params: nets_lib.NetworkParams, key: jax.Array, env_params: Any) -> EpisodeResults:
         keys = jax.random.split(key, num_episodes)
+        action_key = jax.random.fold_in(key, 0x5A3D1E)  # the resets keep the mean policy's keys
         state, ts = jax.vmap(env.reset, in_axes=(0, None))(keys, env_params)
         zeros = jnp.zeros((num_episodes,), jnp.float32)
         running = jnp.ones((num_episodes,), bool)
@@ -49,7 +55,11 @@ def make_evaluator(networks: nets_lib.Networks, env: Any, num_episodes: int, max
 
         def one_step(carry):
             t, state, obs, running, reward, cost, length, success = carry
-            action = nets_lib.deterministic_action(networks, params, obs)
+            if policy == "sample":
+                _, action, _ = nets_lib.sample_action(networks, params, obs,
+                                                      jax.random.fold_in(action_key, t))
+            else:
+                action = nets_lib.deterministic_action(networks, params, obs)
             state, ts = jax.vmap(env.step, in_axes=(0, 0, None))(state, action, env_params)
             reward = reward + jnp.where(running, ts.reward, 0.0)
             cost = cost + jnp.where(running, ts.cost, 0.0)

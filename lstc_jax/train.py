@@ -32,7 +32,7 @@ from lstc_jax.metrics_log import MetricsLog
 from lstc_jax.trainer import LOSS_METRICS, Trainer, iteration_key, run_keys
 
 CONFIG_NAME = "config.json"
-CONFIG_FORMAT = 2
+CONFIG_FORMAT = 3
 # Run settings a resumed run may change: they do not alter what the iterations compute.
 CHANGEABLE_ON_RESUME = frozenset(
     {"total_steps", "checkpoint_every", "eval_groups", "eval_episodes_per_group", "eval_max_steps"})
@@ -48,11 +48,17 @@ STATIC_HELP = {
     "hidden_size": "units per hidden layer",
     "num_hidden_layers": "hidden layers per network",
     "cost_window_episodes": "finished episodes that J_c and the logged episode stats average over",
-    "dual_optimizer": "multiplier optimiser: sgd (the paper's Eq. 10) or adam (OmniSafe)",
+    "dual_optimizer": "multiplier optimiser: sgd (the paper's Eq. 10), adam (OmniSafe) or pid "
+                      "(Stooke et al.; alpha is K_i)",
     "penalty_scale": "none (Eq. 16 as printed) or one_plus_lambda (divide by 1+lambda_l+lambda_s)",
+    "cost_estimate": "J_c for the long-term dual step: episodes (finished-episode mean) or "
+                     "batch_rate (batch cost per step x mean episode length)",
+    "cost_normalization": "none, or running_std (costs seen by the cost critic divided by their "
+                          "running std)",
 }
 STATIC_CHOICES = {"algo": cfg.ALGORITHMS, "dual_optimizer": cfg.DUAL_OPTIMIZERS,
-                  "penalty_scale": cfg.PENALTY_SCALES}
+                  "penalty_scale": cfg.PENALTY_SCALES, "cost_estimate": cfg.COST_ESTIMATES,
+                  "cost_normalization": cfg.COST_NORMALIZATIONS}
 HYPER_HELP = {
     "learning_rate": "Adam step size of policy, value and cost value nets",
     "validation_learning_rate": "Adam step size of the validation net",
@@ -66,9 +72,11 @@ HYPER_HELP = {
     "lambda_s_init": "initial short-term multiplier",
     "lambda_l_init": "initial long-term multiplier",
     "alpha_s": "short-term dual step size",
-    "alpha_l": "long-term dual step size",
+    "alpha_l": "long-term dual step size (K_i of the pid optimiser)",
     "cost_limit": "b, bound on the mean episode cost",
     "validation_margin": "hinge margin of the validation loss (0 = Eqs. 11-12)",
+    "pid_kp": "proportional gain of the pid dual optimiser",
+    "pid_kd": "derivative gain of the pid dual optimiser",
 }
 RUN_HELP = {
     "env": "environment (SafeDrive-v1, SafeDrive-v0, gymnax:<id>, probe:<name>)",
@@ -160,11 +168,18 @@ def _split_given(given: dict[str, Any]):
     return static, hyper, run
 
 
-def read_config(directory: Path) -> tuple[cfg.StaticConfig, cfg.Hyperparams, cfg.RunConfig]:
+def read_config(directory: Path, any_format: bool = False
+                ) -> tuple[cfg.StaticConfig, cfg.Hyperparams, cfg.RunConfig]:
+    """The configuration stored in a run folder. Only ``any_format`` accepts a folder written in
+    another format (readers of the network parameters alone, which every format shares)."""
     path = Path(directory) / CONFIG_NAME
     if not path.is_file():
         raise ValueError(f"--resume {directory}: no {CONFIG_NAME} there (not a run folder)")
     data = json.loads(path.read_text())
+    if data.get("format") != CONFIG_FORMAT and not any_format:
+        raise ValueError(
+            f"run folder {directory}: it was written in format {data.get('format')}, this "
+            f"release reads format {CONFIG_FORMAT} only (its train state and env state differ)")
     try:
         return (cfg.StaticConfig(**data["static"]), cfg.Hyperparams(**data["hparams"]),
                 cfg.RunConfig(**data["run"]))

@@ -32,7 +32,7 @@ from flax import struct
 
 from envs.core import Environment
 from envs.wrappers import AutoResetBatch
-from lstc_jax import dual, episodes, evaluation, losses, networks, rollout, windows
+from lstc_jax import dual, episodes, evaluation, losses, networks, rollout, running_moments, windows
 from lstc_jax.config import Hyperparams, StaticConfig, hyperparams_as_float32, validate_static
 from lstc_jax.gae import generalized_advantages
 
@@ -61,6 +61,7 @@ class TrainState:
       dual_l, dual_s: the multipliers with their optimiser moments (``lstc_jax.dual``; value 0
         for the constraints an algorithm lacks); ``lambda_l`` / ``lambda_s`` read the values.
       hparams: the run's hyperparameters (float32 scalars; batched in a sweep).
+      cost_moments: running moments of the per-step training cost (``cost_normalization``).
       cumulative_cost: () float32 cost paid over all training steps so far.
       env_steps: () int32 training env steps so far.
       iteration: () int32 completed iterations.
@@ -73,6 +74,7 @@ class TrainState:
     dual_l: dual.DualState
     dual_s: dual.DualState
     hparams: Hyperparams
+    cost_moments: running_moments.RunningMoments
     cumulative_cost: jax.Array
     env_steps: jax.Array
     iteration: jax.Array
@@ -144,7 +146,7 @@ class Trainer:
         self._iteration_jit = jax.jit(self.iteration_impl)
         self._collect_jit = jax.jit(self.collect_impl)
         self._update_jit = jax.jit(self.update_impl)
-        self._evaluators: dict[tuple[int, int], Any] = {}
+        self._evaluators: dict[tuple[int, int, str], Any] = {}
         self._reports_feasibility: bool | None = None
 
     # ----------------------------------------------------------------------------- public API
@@ -166,14 +168,15 @@ class Trainer:
 
     def evaluate(
         self, params: networks.NetworkParams, key: jax.Array, env_params: Any, num_episodes: int,
-        max_steps: int,
+        max_steps: int, policy: str = "mean",
     ) -> evaluation.EpisodeResults:
-        """Deterministic evaluation of ``num_episodes`` episodes (numpy results, see
-        ``lstc_jax.evaluation``); compiled once per (num_episodes, max_steps)."""
-        size = (num_episodes, max_steps)
+        """Evaluation of ``num_episodes`` episodes with the mean (or ``policy="sample"``: sampled)
+        action (numpy results, see ``lstc_jax.evaluation``); compiled once per
+        (num_episodes, max_steps, policy)."""
+        size = (num_episodes, max_steps, policy)
         if size not in self._evaluators:
-            self._evaluators[size] = jax.jit(
-                evaluation.make_evaluator(self.networks, self.env, num_episodes, max_steps))
+            self._evaluators[size] = jax.jit(evaluation.make_evaluator(
+                self.networks, self.env, num_episodes, max_steps, policy))
         return jax.device_get(self._evaluators[size](params, key, env_params))
 
     @property
@@ -208,6 +211,7 @@ class Trainer:
             dual_l=dual.init_dual(hparams.lambda_l_init if config.uses_long_term else zero),
             dual_s=dual.init_dual(hparams.lambda_s_init if config.uses_short_term else zero),
             hparams=hparams,
+            cost_moments=running_moments.empty_moments(),
             cumulative_cost=zero,
             env_steps=jnp.int32(0),
             iteration=jnp.int32(0),
@@ -242,11 +246,16 @@ class Trainer:
             transitions.reward, values, next_values, transitions.terminated, done, hp.gamma, lam)
         advantage = reward_gae(hp.gae_lambda)
         value_target = reward_gae(hp.value_target_lambda) + values
+        cost_moments = running_moments.update(train_state.cost_moments, transitions.cost)
+        if config.cost_normalization == "running_std":
+            critic_cost = transitions.cost / running_moments.standard_deviation(cost_moments)
+        else:
+            critic_cost = transitions.cost
         if config.uses_long_term:
             cost_values = nets.state_cost_value(params, transitions.obs)
             next_cost_values = nets.state_cost_value(params, transitions.final_obs)
             cost_gae = lambda lam: generalized_advantages(
-                transitions.cost, cost_values, next_cost_values, transitions.terminated, done,
+                critic_cost, cost_values, next_cost_values, transitions.terminated, done,
                 hp.gamma, lam)
             cost_advantage = cost_gae(hp.gae_lambda)
             cost_value_target = cost_gae(hp.value_target_lambda) + cost_values
@@ -278,13 +287,19 @@ class Trainer:
             flat(transitions.success),
         )
         sums = episodes.window_sums(episode_window)
-        episode_cost = dual.episode_cost_estimate(sums["cost"], episode_window.count, hp.cost_limit)
+        if config.cost_estimate == "batch_rate":
+            episode_cost = dual.batch_rate_cost_estimate(
+                transitions.cost, sums["length"], episode_window.count, hp.cost_limit)
+        else:
+            episode_cost = dual.episode_cost_estimate(
+                sums["cost"], episode_window.count, hp.cost_limit)
         dual_l, dual_s = train_state.dual_l, train_state.dual_s
         if config.uses_long_term:
             dual_l = dual.dual_step(dual_l, episode_cost - hp.cost_limit, hp.alpha_l,
-                                    config.dual_optimizer)
+                                    config.dual_optimizer, hp.pid_kp, hp.pid_kd)
         if config.uses_short_term:
-            dual_s = dual.dual_step(dual_s, violation, hp.alpha_s, config.dual_optimizer)
+            dual_s = dual.dual_step(dual_s, violation, hp.alpha_s, config.dual_optimizer,
+                                    hp.pid_kp, hp.pid_kd)
         lambda_l, lambda_s = dual_l.value, dual_s.value
 
         batch = Batch(
@@ -409,6 +424,7 @@ class Trainer:
             episodes=episode_window,
             dual_l=dual_l,
             dual_s=dual_s,
+            cost_moments=cost_moments,
             cumulative_cost=cumulative_cost,
             env_steps=env_steps,
             iteration=train_state.iteration + 1,

@@ -742,6 +742,71 @@ def test_contact_response_matches_metadrive_recordings(metadrive_data):
             assert abs(ours_run - run) <= max(1, 0.15 * run), (kind, before, ours_run, run)
 
 
+def _replay_car_hit(metadrive_data, run, p):
+    """SafeDrive driven as MetaDrive's recorded run ``run`` into a standing car (0 degrees): the
+    ego at the recorded speed reaches the car on the second step, then gets the recorded actions.
+
+    Returns (ours, theirs), each a dict of the contact steps over the recorded window, the
+    car's displacement (m) and the ego's heading change (rad) over it."""
+    d = np.load(metadrive_data / CONTACTS)
+    at = list(d["step"]).index(0)
+    window = int(d["valid"][run, at:].sum())
+    before = float(d["ego_speed"][run, at - 1])
+    state, _ = reset1(jax.random.key(11), p)
+    x, y = ahead(state, 0.5 * (4.515 + 4.6) + 1.5 * before * 0.1)
+    h = float(state.ego.kin.heading)
+    state = place_objects(state, box=(x, y, h, 4.6, 1.85, True))
+    state = state.replace(ego=state.ego.replace(kin=state.ego.kin.replace(
+        speed=jnp.float32(before))))
+    actions = np.concatenate([d["action"][run, at - 1:at], d["action"][run, at:at + window]])
+    actions = np.pad(actions, ((0, OPEN_STEPS - len(actions)), (0, 0)))[:OPEN_STEPS]
+    _, (states, ts) = rollout_open(state, jnp.asarray(actions, jnp.float32), p)
+    states, ts = to_numpy(states), to_numpy(ts)
+    t = first_true(ts.info.crash_vehicle)
+    assert 0 <= t <= 2
+    end = min(t + window, OPEN_STEPS) - 1
+    ours = {"contacts": int(ts.info.crash_vehicle[t:end + 1].sum()),
+            "car_moved": float(np.linalg.norm(states.objects.box_xy[end, 0]
+                                              - states.objects.box_xy[max(t - 1, 0), 0])),
+            "turned": float(states.ego.kin.heading[end] - h)}
+    flags = (d["crash_vehicle"][run] | d["crash_object"][run])[at:at + window]
+    theirs = {"contacts": int(flags.sum()),
+              "car_moved": float(d["obj_x"][run, at + window - 1] - d["obj_x"][run, at - 1]),
+              "turned": float(d["ego_heading"][run, at + window - 1] - d["ego_heading"][run, at])}
+    return ours, theirs
+
+
+def test_a_struck_standing_car_rolls_away_and_the_ego_can_steer_off_as_in_metadrive(
+        metadrive_data):
+    """MetaDrive's 16 straight hits on a standing car (10-40 km/h; then the recorded keep, release,
+    full-left steer or full-throttle push for 30 steps). In MetaDrive the struck car rolls off
+    (3-21 m), so after a release or a steer the contact is over within 2 steps, and the steering
+    ego turns away (1.3-2.0 rad). A model that only pushed the car by the ego's move kept the
+    steering ego in contact for 10-13 of the 30 steps, turned by 0.2-0.5 rad, and moved the car
+    0.5-3.3 m."""
+    p = params(**EMPTY)
+    d = np.load(metadrive_data / CONTACTS)
+    runs = np.flatnonzero((d["kind"] == "car") & (d["angle_deg"] == 0))
+    assert len(runs) == 16
+    for run in runs:
+        variant, speed = str(d["variant"][run]), float(d["speed_kmh"][run])
+        ours, theirs = _replay_car_hit(metadrive_data, run, p)
+        label = (variant, speed, ours, theirs)
+        assert abs(ours["car_moved"] - theirs["car_moved"]) <= 0.1 * theirs["car_moved"] + 0.3, label
+        if variant in ("release", "steer"):
+            assert abs(ours["contacts"] - theirs["contacts"]) <= 1, label
+        if variant == "steer":
+            assert ours["turned"] > 1.0 and ours["turned"] > 0.7 * theirs["turned"], label
+        else:
+            assert abs(ours["turned"]) < 0.01, label
+        # Known departure: pushing on at full throttle, MetaDrive's ego stays pressed against the
+        # car it accelerates (8-17 contact steps of 30); SafeDrive's catches it up again every
+        # 9-10 steps (3-4 contact steps). Only the bound holds. (Likewise MetaDrive's "keep" at
+        # 10 km/h stays against the car for 19 steps, SafeDrive's for 2; it is not asserted.)
+        if variant == "push":
+            assert 2 <= ours["contacts"] <= theirs["contacts"], label
+
+
 def test_out_of_road_costs_1_gives_minus_5_and_terminates():
     for penalties in (dict(), dict(yaw_rate_penalty=0.0, steering_penalty=0.0)):
         p = params(**EMPTY, **penalties)

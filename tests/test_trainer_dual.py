@@ -1,13 +1,15 @@
 """The dual steps move each multiplier the right way and never below 0."""
+import collections
 import math
 
 import jax.numpy as jnp
+import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from lstc_jax.dual import (dual_step, episode_cost_estimate, init_dual, long_term_dual_step,
-                           short_term_dual_step)
+from lstc_jax.dual import (PID_DELAY, batch_rate_cost_estimate, dual_step, episode_cost_estimate,
+                           init_dual, long_term_dual_step, short_term_dual_step)
 
 # float32 values without subnormals (XLA:CPU flushes those to zero).
 multiplier = st.floats(0.0, 100.0, width=32, allow_subnormal=False)
@@ -94,4 +96,55 @@ def test_adam_step_is_bounded_by_its_step_size_and_sgd_is_not():
 
 def test_unknown_dual_optimizer_is_refused():
     with pytest.raises(ValueError, match="dual optimizer must be one of"):
-        dual_step(init_dual(f32(0.1)), f32(1.0), f32(0.1), "pid")
+        dual_step(init_dual(f32(0.1)), f32(1.0), f32(0.1), "rmsprop")
+
+
+def _pid_by_hand(violations, lam0, ki, kp, kd, delay=PID_DELAY, alpha=0.95):
+    """Stooke et al.'s PID Lagrangian as rlpyt and OmniSafe write it, with a Python deque."""
+    integral, proportional, ema = lam0, 0.0, 0.0
+    history = collections.deque([0.0], maxlen=delay)
+    out = []
+    for g in violations:
+        integral = max(0.0, integral + ki * g)
+        proportional = alpha * proportional + (1 - alpha) * g
+        ema = alpha * ema + (1 - alpha) * g
+        derivative = max(0.0, ema - history[0])
+        out.append(max(0.0, kp * proportional + integral + kd * derivative))
+        history.append(ema)
+    return out
+
+
+@pytest.mark.parametrize("gains", [(0.025, 0.1, 0.01), (0.01, 1.0, 0.5), (0.0, 0.3, 2.0)])
+def test_pid_dual_step_matches_a_hand_computation(gains):
+    ki, kp, kd = gains
+    rng = np.random.default_rng(7)
+    violations = np.concatenate([rng.normal(4.0, 3.0, 15), rng.normal(-2.0, 1.0, 15)])
+    expected = _pid_by_hand(violations.tolist(), 0.1, ki, kp, kd)
+    state = init_dual(f32(0.1))
+    for g, want in zip(violations, expected):
+        state = dual_step(state, f32(g), f32(ki), "pid", f32(kp), f32(kd))
+        assert float(state.value) == pytest.approx(want, rel=1e-4, abs=1e-5)
+
+
+def test_pid_with_only_the_integral_gain_is_the_projected_gradient_step():
+    rng = np.random.default_rng(3)
+    pid, sgd = init_dual(f32(0.4)), init_dual(f32(0.4))
+    for g in rng.normal(0.0, 2.0, 40):
+        pid = dual_step(pid, f32(g), f32(0.05), "pid", f32(0.0), f32(0.0))
+        sgd = dual_step(sgd, f32(g), f32(0.05), "sgd")
+        assert float(pid.value) == pytest.approx(float(sgd.value), rel=1e-5, abs=1e-6)
+
+
+@settings(max_examples=100, deadline=None)
+@given(costs=st.lists(st.sampled_from([0.0, 1.0]), min_size=4, max_size=40),
+       lengths=st.lists(st.floats(1.0, 1000.0, width=32), min_size=0, max_size=5),
+       limit=st.floats(0.0, 10.0, width=32))
+def test_batch_rate_estimate_matches_numpy(costs, lengths, limit):
+    step_costs = np.asarray(costs, np.float32).reshape(2, -1) if len(costs) % 2 == 0 else \
+        np.asarray(costs, np.float32)[None]
+    estimate = float(batch_rate_cost_estimate(
+        jnp.asarray(step_costs), f32(sum(lengths)), jnp.int32(len(lengths)), f32(limit)))
+    if lengths:
+        assert estimate == pytest.approx(step_costs.mean() * np.mean(lengths), rel=1e-4, abs=1e-4)
+    else:
+        assert estimate == pytest.approx(limit)

@@ -114,3 +114,19 @@ def test_default_lstc_learns_to_drive_safedrive_in_2e6_steps(tmp_path):
     assert stats["episode_cost"]["mean"] <= MAX_COST_2E6, stats
     assert rows[-1]["lambda_l"] < 10.0  # no wind-up
     assert max(r["reset_repeats"] for r in rows) == 0
+
+
+def test_pid_dual_with_batch_rate_and_normalised_costs_lowers_the_shortcuts_cost():
+    """The OmniSafe options in the one code path: ppo_lag with the PID multiplier, J_c from the
+    batch's cost rate and costs normalised by their running std still finds the safe lane."""
+    env = CostlyShortcutProbe()
+    config = StaticConfig(algo="ppo_lag", num_envs=32, rollout_length=16, num_epochs=4,
+                          num_minibatches=4, dual_optimizer="pid", cost_estimate="batch_rate",
+                          cost_normalization="running_std")
+    state, history = train(Trainer(config, env, env.default_params),
+                           Hyperparams(cost_limit=1.0, alpha_l=0.05), 150)
+    assert all(np.isfinite(h["policy_loss"]) for h in history)
+    costs = [h["episode_cost"] for h in history[-10:]]
+    assert np.mean(costs) < 4.0, costs  # unconstrained PPO pays more than 8 (test above)
+    assert history[-1]["episode_return"] > 6.0, history[-1]
+    assert float(state.cost_moments.count) == 150 * config.batch_size

@@ -5,11 +5,16 @@ Calibrated on MetaDrive 0.4.3's recorded contacts (``tests/data/metadrive/contac
 
 * Cones, warning triangles and barriers (2-10 kg bodies in MetaDrive) barely slow the ego and do
   not move: it drives through them, and pays cost on every step of overlap.
-* A car (traffic or broken down) ahead of the ego takes an inelastic hit: the ego keeps the
-  common speed ``(m_e v_e + sum m_c v_c) / (m_e + sum m_c)`` (MetaDrive kept 0.41-0.46 of it
-  against a standing 1200 kg car) and is held at its last pose, its steering going on so that it
-  can turn away. A traffic car is shoved to at least that speed; a broken-down car is pushed
-  ahead by the ego's attempted move. A traffic car that runs into the ego from behind or from the
+* A car (traffic or broken down) ahead of the ego takes a nearly inelastic hit (restitution
+  ``RESTITUTION``): momentum is shared, the ego keeps
+  ``v_common - e M_c / (m_e + M_c) (v_e - v_c)`` with ``v_common = (m_e v_e + sum m_c v_c) /
+  (m_e + M_c)`` (MetaDrive kept 0.41-0.46 of its speed against a standing 1200 kg car) and is
+  held at its last pose, its steering going on so that it can turn away; the struck car leaves
+  at ``v_common + e m_e / (m_e + M_c) (v_e - v_c)`` (MetaDrive: 0.47-0.53 of the ego's speed).
+  A traffic car is shoved to at least that speed. A broken-down car is pushed ahead by the ego's
+  attempted move and then rolls on along its heading, slowing at ``ROLL_DECELERATION`` (the
+  recorded car rolled 3-15 m after a 10-40 km/h hit), so the ego that keeps its throttle does not
+  stay in contact. A traffic car that runs into the ego from behind or from the
   side is held at its last pose and stopped (Bullet would keep the bodies apart; a kinematic car
   driven on would stay inside the ego), and the ego drives on. Nothing bounces back.
 """
@@ -26,6 +31,11 @@ from envs.safedrive.types import StaticObjects, TrafficState
 #: Mass of a broken-down car (kg): the mean of MetaDrive's traffic mix (S/M/L/XL: 800, 1200, 1300,
 #: 1600 kg with probabilities 0.2, 0.3, 0.3, 0.2).
 BROKEN_CAR_MASS = 1230.0
+#: Restitution of a car-car hit: the mean of (v_car - v_ego) / v_ego_before over MetaDrive's eight
+#: recorded "release" hits on a standing car (0.01-0.12).
+RESTITUTION = 0.07
+#: Deceleration (m/s^2) of a struck broken-down car rolling on: 0.333 in every recorded hit.
+ROLL_DECELERATION = 1.0 / 3.0
 
 
 @struct.dataclass
@@ -77,11 +87,17 @@ def respond(old: dynamics.Kinematics, new: dynamics.Kinematics, spec: dynamics.V
     ego_mass = dynamics.vehicle_mass(spec)
     struck_mass = (jnp.sum(jnp.where(hit_ahead, car_mass, 0.0))
                    + jnp.sum(jnp.where(hit_box_car, BROKEN_CAR_MASS, 0.0)))
-    momentum = ego_mass * new.speed + jnp.sum(jnp.where(hit_ahead, car_mass * car_along, 0.0))
-    common_speed = jnp.minimum(new.speed, momentum / (ego_mass + struck_mass))
+    box_along = jnp.maximum(objects.box_speed * jnp.cos(objects.box_heading - new.heading), 0.0)
+    struck_momentum = (jnp.sum(jnp.where(hit_ahead, car_mass * car_along, 0.0))
+                       + jnp.sum(jnp.where(hit_box_car, BROKEN_CAR_MASS * box_along, 0.0)))
+    total_mass = ego_mass + struck_mass
+    common_speed = jnp.minimum(new.speed, (ego_mass * new.speed + struck_momentum) / total_mass)
+    closing = jnp.maximum(new.speed - struck_momentum / jnp.maximum(struck_mass, 1.0), 0.0)
+    ego_after = jnp.maximum(common_speed - RESTITUTION * struck_mass / total_mass * closing, 0.0)
+    struck_after = common_speed + RESTITUTION * ego_mass / total_mass * closing
     held = jnp.any(hit_ahead) | jnp.any(hit_box_car)
     kin = jax.tree_util.tree_map(lambda n, o: jnp.where(held, o, n), new, old)
-    kin = kin.replace(speed=jnp.where(held, common_speed, new.speed), steer=new.steer,
+    kin = kin.replace(speed=jnp.where(held, ego_after, new.speed), steer=new.steer,
                       curvature=new.curvature)
     hit_by = hit.car & ~hit_ahead
     back = lambda n, o: jnp.where(hit_by.reshape(hit_by.shape + (1,) * (n.ndim - 1)), o, n)  # noqa: E731
@@ -90,10 +106,22 @@ def respond(old: dynamics.Kinematics, new: dynamics.Kinematics, spec: dynamics.V
                         heading=back(cars.heading, old_cars.heading),
                         segs_done=back(cars.segs_done, old_cars.segs_done),
                         target_lane=back(cars.target_lane, old_cars.target_lane),
-                        speed=jnp.where(hit_ahead, jnp.maximum(cars.speed, common_speed),
+                        speed=jnp.where(hit_ahead, jnp.maximum(cars.speed, struck_after),
                                         jnp.where(hit_by, 0.0, cars.speed)))
     attempted = new_xy - jnp.stack([old.x, old.y])
     objects = objects.replace(
         box_xy=objects.box_xy + jnp.where(hit_box_car[:, None], attempted[None, :], 0.0),
-        box_s=objects.box_s + jnp.where(hit_box_car, jnp.linalg.norm(attempted), 0.0))
+        box_s=objects.box_s + jnp.where(hit_box_car, jnp.linalg.norm(attempted), 0.0),
+        box_speed=jnp.where(hit_box_car, jnp.maximum(objects.box_speed, struck_after),
+                            objects.box_speed))
     return kin, cars, objects, held
+
+
+def roll(objects: StaticObjects, dt: jax.Array) -> StaticObjects:
+    """Broken-down cars knocked rolling move on along their heading for ``dt`` seconds, slowing at
+    ``ROLL_DECELERATION`` until they stand again."""
+    speed = jnp.maximum(objects.box_speed - ROLL_DECELERATION * dt, 0.0)
+    distance = 0.5 * dt * (objects.box_speed + speed)
+    direction = jnp.stack([jnp.cos(objects.box_heading), jnp.sin(objects.box_heading)], axis=-1)
+    return objects.replace(box_xy=objects.box_xy + distance[:, None] * direction,
+                           box_s=objects.box_s + distance, box_speed=speed)

@@ -175,11 +175,12 @@ class SafeDriveEnv(Environment[State, EnvParams]):
             state.step,
             junctions=c.junctions)
 
-        hit = contacts.detect(kin, ego.spec, cars, state.objects)
+        rolled = contacts.roll(state.objects, params.dynamics.dt)
+        hit = contacts.detect(kin, ego.spec, cars, rolled)
         crash_vehicle, crash_object = hit.crash_vehicle, hit.crash_object
         old = ego.kin
         kin, cars, objects, crashed = contacts.respond(old, kin, ego.spec, state.traffic, cars,
-                                                       state.objects, hit)
+                                                       rolled, hit)
         seg = jnp.where(crashed, ego.seg, loc.seg)
         s = jnp.where(crashed, ego.s, loc.s)
         d = jnp.where(crashed, ego.d, loc.d)

@@ -163,6 +163,7 @@ def sample_accidents(key: jax.Array, road: RoadMap, config: EnvConfig, params: E
         box_seg=box_seg.astype(jnp.int32),
         box_s=box_s,
         box_d=box_d,
+        box_speed=jnp.zeros((nb,), jnp.float32),
         circle_xy=circle_xy.reshape(nc, 2),
         circle_radius=jnp.broadcast_to(circle_radius, (nb, CONES_PER_SCENE)).reshape(nc),
         circle_valid=circle_valid.reshape(nc),

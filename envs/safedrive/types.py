@@ -295,6 +295,8 @@ class StaticObjects:
       box_xy (NB, 2), box_heading (NB,), box_length (NB,), box_width (NB,), box_valid (NB,),
       box_is_vehicle (NB,) (a broken-down car counts as a vehicle crash, a barrier as an object),
       box_seg, box_s, box_d (NB,): where it stands on the road (Frenet, metres);
+      box_speed (NB,): m/s along ``box_heading`` of a broken-down car knocked rolling by the ego
+      (0 until then; a barrier never moves);
       circle_xy (NC, 2), circle_radius (NC,), circle_valid (NC,), circle_seg, circle_s,
       circle_d (NC,).
     """
@@ -308,6 +310,7 @@ class StaticObjects:
     box_seg: jax.Array
     box_s: jax.Array
     box_d: jax.Array
+    box_speed: jax.Array
     circle_xy: jax.Array
     circle_radius: jax.Array
     circle_valid: jax.Array
