@@ -1,12 +1,16 @@
 """Where a trained policy's episodes end and where its cost comes from.
 
     python -m experiments.diagnose_policy --checkpoint runs/ppo-seed0 [--episodes 200] [--maps test]
+        [--policy mean|sample] [--dump steps.npz]
 
-Runs the deterministic policy (``--policy sample``: sampled actions) of a run folder's checkpoint on the env's test (or training) maps
-and prints, over the episodes: how they end (arrival, out of road, time limit), crash steps per
-episode split into vehicle and object contacts, the longest contact run, the mean speed, and the
-share of the cost from each source. Only the network parameters are read from the checkpoint, so
-it also reads checkpoints of older train-state layouts.
+Runs the deterministic policy (``--policy sample``: sampled actions) of a run folder's
+checkpoint on the env's test (or training) maps and prints, over the episodes: how they end
+(arrival, out of road, time limit), crash steps per episode split into vehicle and object
+contacts, the longest contact run, the mean speed, the share of the cost from each source, the
+blocks where the exits and crashes happen, and how many exits come within 30 m of an accident
+object or on the left half of the road. ``--dump`` saves the per-step arrays for a closer look.
+Only the network parameters are read from the checkpoint, so it also reads run folders of older
+formats.
 """
 from __future__ import annotations
 

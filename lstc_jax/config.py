@@ -180,6 +180,8 @@ class Hyperparams:
       alpha_l: long-term dual step size (the integral gain K_i of the pid optimiser).
       cost_limit: b, the bound on the mean episode cost (cost units per episode).
       validation_margin: hinge margin of the validation loss (0: Eqs. 11-12 as printed).
+      lambda_max: upper bound of both multipliers (OmniSafe's ``lagrangian_upper_bound``;
+        ``inf``, the default, leaves them unbounded as the paper does).
       pid_kp, pid_kd: proportional and derivative gains of the pid dual optimiser (OmniSafe's
         CPPO-PID defaults; unused by sgd and adam).
     """
@@ -201,6 +203,7 @@ class Hyperparams:
     validation_margin: Any = 1.0
     pid_kp: Any = 0.1
     pid_kd: Any = 0.01
+    lambda_max: Any = math.inf
 
 
 HYPERPARAM_NAMES = tuple(f.name for f in dataclasses.fields(Hyperparams))
@@ -224,6 +227,7 @@ HYPERPARAM_RANGES: dict[str, tuple[float, float, bool, bool]] = {
     "validation_margin": (0.0, math.inf, True, False),
     "pid_kp": (0.0, math.inf, True, False),
     "pid_kd": (0.0, math.inf, True, False),
+    "lambda_max": (0.0, math.inf, False, True),
 }
 
 
@@ -301,9 +305,11 @@ def _check_float(name: str, value: Any) -> None:
         raise ValueError(f"{name} must be a real number, got {value!r}") from None
     above = number >= low if low_inclusive else number > low
     below = number <= high if high_inclusive else number < high
-    if not (math.isfinite(number) and above and below):
+    finite = math.isfinite(number) or (number == math.inf and high == math.inf and high_inclusive)
+    if not (finite and above and below):
         interval = f"{'[' if low_inclusive else '('}{low}, {high}{']' if high_inclusive else ')'}"
-        raise ValueError(f"{name} must be a finite number in {interval}, got {value!r}")
+        kind = "number" if high == math.inf and high_inclusive else "finite number"
+        raise ValueError(f"{name} must be a {kind} in {interval}, got {value!r}")
 
 
 def validate_hyperparams(hparams: Hyperparams) -> Hyperparams:

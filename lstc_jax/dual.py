@@ -81,11 +81,20 @@ def _pid_step(state: DualState, violation: jax.Array, integral_gain: jax.Array,
 
 
 def dual_step(state: DualState, violation: jax.Array, step_size: jax.Array, optimizer: str,
-              proportional_gain: jax.Array = 0.0, derivative_gain: jax.Array = 0.0) -> DualState:
+              proportional_gain: jax.Array = 0.0, derivative_gain: jax.Array = 0.0,
+              upper_bound: jax.Array = jnp.inf) -> DualState:
     """One projected ascent step of the multiplier on ``violation`` (``optimizer`` static).
 
-    ``step_size`` is alpha (K_i for pid); the two gains are used by pid only.
+    ``step_size`` is alpha (K_i for pid); the two gains are used by pid only. The multiplier is
+    projected onto ``[0, upper_bound]`` (OmniSafe's ``lagrangian_upper_bound``; unbounded by
+    default).
     """
+    stepped = _unbounded_step(state, violation, step_size, optimizer, proportional_gain,
+                              derivative_gain)
+    return stepped.replace(value=jnp.minimum(stepped.value, upper_bound).astype(jnp.float32))
+
+
+def _unbounded_step(state, violation, step_size, optimizer, proportional_gain, derivative_gain):
     if optimizer == "pid":
         return _pid_step(state, violation, step_size, proportional_gain, derivative_gain)
     if optimizer == "sgd":

@@ -77,6 +77,7 @@ HYPER_HELP = {
     "validation_margin": "hinge margin of the validation loss (0 = Eqs. 11-12)",
     "pid_kp": "proportional gain of the pid dual optimiser",
     "pid_kd": "derivative gain of the pid dual optimiser",
+    "lambda_max": "upper bound of both multipliers (inf: unbounded)",
 }
 RUN_HELP = {
     "env": "environment (SafeDrive-v1, SafeDrive-v0, gymnax:<id>, probe:<name>)",

@@ -296,10 +296,10 @@ class Trainer:
         dual_l, dual_s = train_state.dual_l, train_state.dual_s
         if config.uses_long_term:
             dual_l = dual.dual_step(dual_l, episode_cost - hp.cost_limit, hp.alpha_l,
-                                    config.dual_optimizer, hp.pid_kp, hp.pid_kd)
+                                    config.dual_optimizer, hp.pid_kp, hp.pid_kd, hp.lambda_max)
         if config.uses_short_term:
             dual_s = dual.dual_step(dual_s, violation, hp.alpha_s, config.dual_optimizer,
-                                    hp.pid_kp, hp.pid_kd)
+                                    hp.pid_kp, hp.pid_kd, hp.lambda_max)
         lambda_l, lambda_s = dual_l.value, dual_s.value
 
         batch = Batch(

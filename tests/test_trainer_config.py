@@ -38,6 +38,14 @@ def test_hyperparameter_errors_name_the_field_and_range(fields, name):
         validate_hyperparams(Hyperparams(**fields))
 
 
+@pytest.mark.parametrize("value", [0.0, -1.0, float("nan"), float("-inf")])
+def test_multiplier_bound_is_positive_and_may_be_infinite(value):
+    with pytest.raises(ValueError, match=r"lambda_max must be a number in \(0.0, inf\]"):
+        validate_hyperparams(Hyperparams(lambda_max=value))
+    validate_hyperparams(Hyperparams(lambda_max=float("inf")))
+    validate_hyperparams(Hyperparams(lambda_max=2.0))
+
+
 def test_defaults_are_valid_and_the_papers():
     static = validate_static(StaticConfig())
     hparams = validate_hyperparams(Hyperparams())

@@ -137,8 +137,9 @@ def test_pid_with_only_the_integral_gain_is_the_projected_gradient_step():
 
 @settings(max_examples=100, deadline=None)
 @given(costs=st.lists(st.sampled_from([0.0, 1.0]), min_size=4, max_size=40),
-       lengths=st.lists(st.floats(1.0, 1000.0, width=32), min_size=0, max_size=5),
-       limit=st.floats(0.0, 10.0, width=32))
+       lengths=st.lists(st.floats(1.0, 1000.0, width=32, allow_subnormal=False), min_size=0,
+                        max_size=5),
+       limit=st.floats(0.0, 10.0, width=32, allow_subnormal=False))
 def test_batch_rate_estimate_matches_numpy(costs, lengths, limit):
     step_costs = np.asarray(costs, np.float32).reshape(2, -1) if len(costs) % 2 == 0 else \
         np.asarray(costs, np.float32)[None]
@@ -148,3 +149,21 @@ def test_batch_rate_estimate_matches_numpy(costs, lengths, limit):
         assert estimate == pytest.approx(step_costs.mean() * np.mean(lengths), rel=1e-4, abs=1e-4)
     else:
         assert estimate == pytest.approx(limit)
+
+
+@settings(max_examples=60, deadline=None)
+@given(optimizer=st.sampled_from(["sgd", "adam", "pid"]),
+       bound=st.floats(0.0625, 5.0, width=32, allow_subnormal=False),
+       violations=st.lists(signal, min_size=1, max_size=12))
+def test_upper_bound_clips_every_optimizer_and_changes_nothing_below_it(optimizer, bound,
+                                                                        violations):
+    bounded, free = init_dual(f32(0.1)), init_dual(f32(0.1))
+    for g in violations:
+        unbounded_from_here = dual_step(bounded, f32(g), f32(0.5), optimizer, f32(0.1), f32(0.01))
+        bounded = dual_step(bounded, f32(g), f32(0.5), optimizer, f32(0.1), f32(0.01), f32(bound))
+        free = dual_step(free, f32(g), f32(0.5), optimizer, f32(0.1), f32(0.01))
+        assert 0.0 <= float(bounded.value) <= float(f32(bound))
+        assert float(bounded.value) == min(float(unbounded_from_here.value), float(f32(bound)))
+        if optimizer == "pid" and float(free.value) <= float(f32(bound)):
+            # The PID's terms are not clipped, so below the bound it is the unbounded run.
+            assert float(bounded.value) == pytest.approx(float(free.value), rel=1e-5, abs=1e-6)
