@@ -4,11 +4,15 @@
     python -m experiments.ablate_learning --total-steps 2e6 --variants default lambda_s_step \
         cost_limit_1 sgd_dual td0_targets paper
     python -m experiments.ablate_learning --algo ppo_lag --total-steps 1e7
+    python -m experiments.ablate_learning --total-steps 1e7 --variants default lambda_max_2 \
+        --tag options
 
 Every variant is ``python -m lstc_jax.train`` with the defaults but the flags below, into
 ``RUNS/VARIANT``; finished runs are reused, interrupted ones resumed. Each is evaluated with the
-paper's protocol (10 x 20 test episodes). Writes ``OUT/ablation_ALGO_table.md`` (with the
-command, the seed and the commit) and ``OUT/ablation_ALGO_curves.png``.
+paper's protocol (10 x 20 test episodes). Writes ``OUT/TAG_ALGO_table.md`` (with the
+command, the seed and the commit; ``--tag`` defaults to ``ablation``) and ``OUT/TAG_ALGO_curves.png``.
+Besides the reverts, the variants include options that are not defaults (``pid_dual``,
+``batch_rate_jc``, ``cost_normalized``, ``lambda_max_2``).
 """
 from __future__ import annotations
 
@@ -34,6 +38,9 @@ VARIANTS = {
                       "an option, not a revert: J_c from the batch's cost per step"),
     "cost_normalized": (["--cost-normalization", "running_std"],
                         "an option, not a revert: costs divided by their running std"),
+    "lambda_max_2": (["--lambda-max", "2"],
+                     "an option, not a revert: both multipliers bounded by 2 (OmniSafe's CUP and "
+                     "FOCOPS bound)"),
     "paper": (["--alpha-s", "0.01", "--cost-limit", "1", "--dual-optimizer", "sgd",
                "--penalty-scale", "none", "--value-target-lambda", "0", "--validation-margin",
                "0"], "all of them: the paper as printed, with the last release's b = 1"),
@@ -49,6 +56,8 @@ def main(argv=None) -> int:
     parser.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=list(VARIANTS))
     parser.add_argument("--runs", type=Path, default=Path("runs/ablation"))
     parser.add_argument("--out", type=Path, default=Path("experiments/results"))
+    parser.add_argument("--tag", default="ablation",
+                        help="name stem of the table and curves (<tag>_<algo>_table.md)")
     args = parser.parse_args(argv)
     total = int(args.total_steps)
     args.out.mkdir(parents=True, exist_ok=True)
@@ -74,13 +83,13 @@ def main(argv=None) -> int:
                      f"{pm('episode_cost')} | {pm('episode_reward')} | "
                      f"{r['cumulative_training_cost']:,.0f} | {r['final_lambda_l']:.3f} | "
                      f"{r['final_lambda_s']:.3f} |")
-    table = args.out / f"ablation_{args.algo}_table.md"
+    table = args.out / f"{args.tag}_{args.algo}_table.md"
     table.write_text("\n".join(lines) + "\n")
     from envs.safedrive import viewer
 
     viewer.plot_training_curves(
         {name: [args.runs / f"{args.algo}-{name}-seed{args.seed}-{total}" / "metrics.csv"]
-         for name in rows}, args.out / f"ablation_{args.algo}_curves.png",
+         for name in rows}, args.out / f"{args.tag}_{args.algo}_curves.png",
         keys=("episode_reward", "success_rate", "episode_cost", "lambda_l"), smooth=5,
         title=f"{args.algo} ablation, seed {args.seed}")
     print(table.read_text())

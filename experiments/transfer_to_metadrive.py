@@ -1,0 +1,133 @@
+"""Drives real MetaDrive with a policy trained in SafeDrive, with the paper's protocol.
+
+    python -m lstc_jax.evaluate --checkpoint runs/paper/lstc-seed1 --export-policy policy.npz
+    /path/to/md-venv/bin/python experiments/transfer_to_metadrive.py --policy policy.npz \
+        [--groups 10] [--episodes 20] [--start-seed 1000] [--workers 2] [--out experiments/results]
+
+MetaDrive is never a dependency of this project: run this in the venv of
+``experiments/requirements-metadrive.txt`` (its offline set-up is in ``record_metadrive.py``).
+The script imports only MetaDrive, numpy and the project's pure-numpy portable policy.
+
+Setting: MetaDrive 0.4.3's ``SafeMetaDriveEnv`` in the paper's configuration (random maps of 3
+blocks from MetaDrive's whole vocabulary, 3 lanes, traffic density 0.12, accident probability
+0.8, the 30-laser 50 m lidar with no other-vehicle features, so the observation is the 49-d
+vector SafeDrive reproduces; horizon 1000). The maps are MetaDrive's seeds ``start_seed`` ..
+``start_seed + 19``, which nothing in this project trains on (SafeDrive's maps are its own
+generator's). Protocol (paper section V-C): ``groups`` groups of ``episodes`` episodes, each on a
+map drawn at random from the 20; per group the success rate, mean episode cost and mean episode
+reward; the table gives their mean and standard deviation over the groups, plus the share of
+episodes that ended off the road. The policy acts with its mean action, as SafeDrive's evaluation.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from lstc_jax.portable_policy import NumpyPolicy  # noqa: E402  (numpy only)
+
+NUM_MAPS = 20
+
+
+def make_env(start_seed: int):
+    from metadrive.envs.safe_metadrive_env import SafeMetaDriveEnv
+
+    return SafeMetaDriveEnv(dict(
+        use_render=False, log_level=50, num_scenarios=NUM_MAPS, start_seed=start_seed,
+        map=3, traffic_density=0.12, accident_prob=0.8, horizon=1000,
+        vehicle_config=dict(lidar=dict(num_lasers=30, distance=50, num_others=0)),
+    ))
+
+
+def run_episode(env, policy: NumpyPolicy, seed: int) -> dict:
+    obs, _ = env.reset(seed=seed)
+    reward = cost = 0.0
+    steps = 0
+    info = {}
+    while True:
+        obs, r, terminated, truncated, info = env.step(policy.act(np.asarray(obs, np.float32)))
+        reward += float(r)
+        cost += float(info.get("cost", 0.0))
+        steps += 1
+        if terminated or truncated:
+            break
+    return {"reward": reward, "cost": cost, "length": steps,
+            "success": float(bool(info.get("arrive_dest", False))),
+            "out_of_road": float(bool(info.get("out_of_road", False)))}
+
+
+def _run_jobs(job):
+    """One worker: its own MetaDrive env over a list of (group, map seed) episodes."""
+    policy_path, start_seed, episodes = job
+    policy = NumpyPolicy.load(policy_path)
+    env = make_env(start_seed)
+    try:
+        return [{"group": g, **run_episode(env, policy, seed)} for g, seed in episodes]
+    finally:
+        env.close()
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(prog="transfer_to_metadrive.py",
+                                     description=__doc__.split("\n")[0])
+    parser.add_argument("--policy", type=Path, required=True, help="an exported policy (.npz)")
+    parser.add_argument("--groups", type=int, default=10)
+    parser.add_argument("--episodes", type=int, default=20, help="episodes per group")
+    parser.add_argument("--start-seed", type=int, default=1000, help="first MetaDrive map seed")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the map draws")
+    parser.add_argument("--out", type=Path, default=REPO / "experiments" / "results")
+    parser.add_argument("--tag", default="transfer", help="name stem of the written files")
+    parser.add_argument("--workers", type=int, default=1, help="MetaDrive processes")
+    args = parser.parse_args(argv)
+    if args.groups < 1 or args.episodes < 1 or args.workers < 1:
+        parser.error("--groups, --episodes and --workers must be at least 1")
+
+    draws = np.random.default_rng(args.seed).integers(0, NUM_MAPS, (args.groups, args.episodes))
+    jobs = [(g, args.start_seed + int(draws[g, e])) for g in range(args.groups)
+            for e in range(args.episodes)]
+    workers = max(1, min(args.workers, len(jobs)))
+    shards = [(str(args.policy), args.start_seed, jobs[w::workers]) for w in range(workers)]
+    started = time.perf_counter()
+    if workers == 1:
+        results = [_run_jobs(shards[0])]
+    else:
+        import multiprocessing
+
+        with multiprocessing.get_context("spawn").Pool(workers) as pool:
+            results = pool.map(_run_jobs, shards)
+    episodes = [episode for shard in results for episode in shard]
+    minutes = (time.perf_counter() - started) / 60.0
+
+    def stat(key):
+        per_group = np.array([np.mean([x[key] for x in episodes if x["group"] == g])
+                              for g in range(args.groups)])
+        return float(per_group.mean()), float(per_group.std())
+
+    stats = {key: stat(key) for key in ("success", "cost", "reward", "out_of_road", "length")}
+    lines = [f"# {args.policy.name} in MetaDrive 0.4.3 SafeMetaDriveEnv", "",
+             f"`experiments/transfer_to_metadrive.py --policy {args.policy.name} --groups "
+             f"{args.groups} --episodes {args.episodes} --start-seed {args.start_seed}`; maps "
+             f"{args.start_seed}-{args.start_seed + NUM_MAPS - 1}, density 0.12, accidents 0.8, "
+             f"mean action; mean ± std over groups; {minutes:.1f} minutes.", "",
+             "| success | episode cost | episode reward | out of road | episode length |",
+             "|---|---|---|---|---|",
+             "| " + " | ".join(f"{m:.2f} ± {s:.2f}" for m, s in
+                              (stats[k] for k in ("success", "cost", "reward", "out_of_road",
+                                                  "length"))) + " |"]
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / f"{args.tag}_table.md").write_text("\n".join(lines) + "\n")
+    (args.out / f"{args.tag}_results.json").write_text(json.dumps(
+        {"statistics": stats, "episodes": episodes}, indent=1))
+    print("\n".join(lines))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
