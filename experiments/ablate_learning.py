@@ -10,7 +10,8 @@
 Every variant is ``python -m lstc_jax.train`` with the defaults but the flags below, into
 ``RUNS/VARIANT``; finished runs are reused, interrupted ones resumed. Each is evaluated with the
 paper's protocol (10 x 20 test episodes). Writes ``OUT/TAG_ALGO_table.md`` (with the
-command, the seed and the commit; ``--tag`` defaults to ``ablation``) and ``OUT/TAG_ALGO_curves.png``.
+command, the seed and the commit; ``--tag`` defaults to ``ablation``) and
+``OUT/TAG_ALGO_curves.png``.
 Besides the reverts, the variants include options that are not defaults (``pid_dual``,
 ``batch_rate_jc``, ``cost_normalized``, ``lambda_max_2``).
 """

@@ -3,10 +3,10 @@
 ``groups x episodes_per_group`` episodes run side by side, one per env, each from its own reset
 (SafeDrive's reset draws a map from the bank in its params, so passing ``test_params`` evaluates on
 the unseen maps), with the mean action of the policy (``policy="mean"``, the default) or actions
-sampled from it as in training (``policy="sample"``; the paper does not say which). An episode still running after
-``max_steps`` steps is cut there. Per group the success rate, mean episode cost and mean episode
-reward are computed; the table reports their mean and standard deviation over the groups
-(population std, ddof = 0).
+sampled from it as in training (``policy="sample"``; the paper does not say which). An episode
+still running after ``max_steps`` steps is cut there. Per group the success rate, mean episode
+cost and mean episode reward are computed; the table reports their mean and standard deviation
+over the groups (population std, ddof = 0).
 """
 from __future__ import annotations
 
