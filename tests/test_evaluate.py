@@ -63,3 +63,28 @@ def test_safedrive_scenario_params_hold_their_block():
         maps = env.make_params(scenario=name, seeds=range(5, 8)).maps
         assert maps.length.shape[0] == 3
         assert np.all(np.any(np.asarray(maps.block_kind) == kind, axis=1)), name
+
+
+def test_sampled_evaluation_is_keyed_and_reduces_to_the_mean_policy_without_noise():
+    import jax
+
+    from lstc_jax import evaluation
+    from lstc_jax import networks as nets_lib
+    from lstc_jax.config import StaticConfig
+    from lstc_jax.testing.probe_envs import TargetProbe
+
+    env = TargetProbe()
+    networks = nets_lib.make_networks(StaticConfig(algo="ppo"), env.action_size)
+
+    def run(policy, log_std, seed):
+        params = nets_lib.init_network_params(networks, jax.random.key(0), env.observation_size,
+                                              env.action_size, jnp.float32(log_std))
+        evaluate = jax.jit(evaluation.make_evaluator(networks, env, 16, 8, policy))
+        return np.asarray(evaluate(params, jax.random.key(seed), env.default_params).reward)
+
+    mean = run("mean", 0.0, 3)
+    np.testing.assert_array_equal(run("sample", 0.0, 3), run("sample", 0.0, 3))  # keyed
+    assert np.abs(run("sample", 0.0, 3) - mean).max() > 0.1  # std 1 moves the actions
+    np.testing.assert_allclose(run("sample", -30.0, 3), mean, atol=1e-5)  # std ~0: the mean
+    with pytest.raises(ValueError, match="eval policy must be one of"):
+        evaluation.make_evaluator(networks, env, 16, 8, "greedy")
