@@ -42,6 +42,8 @@ VARIANTS = {
     "lambda_max_2": (["--lambda-max", "2"],
                      "an option, not a revert: both multipliers bounded by 2 (OmniSafe's CUP and "
                      "FOCOPS bound)"),
+    "centred_validation": (["--validation-baseline", "batch_mean"],
+                           "an option, not a revert: B centred over the minibatch's windows"),
     "paper": (["--alpha-s", "0.01", "--cost-limit", "1", "--dual-optimizer", "sgd",
                "--penalty-scale", "none", "--value-target-lambda", "0", "--validation-margin",
                "0"], "all of them: the paper as printed, with the last release's b = 1"),

@@ -93,6 +93,7 @@ from lstc_jax.losses import PENALTY_SCALES
 
 ALGORITHMS = ("ppo", "ppo_lag", "lstc", "lstc_short")
 COST_NORMALIZATIONS = ("none", "running_std")
+VALIDATION_BASELINES = ("none", "batch_mean")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -119,6 +120,11 @@ class StaticConfig:
         of the last ``cost_window_episodes`` finished episodes, OmniSafe) or ``"batch_rate"``
         (the batch's cost per step times the window's mean episode length, so unfinished
         episodes count as they pay).
+      validation_baseline: ``"none"`` (Eq. 16's ``lambda_s * B(tau^n)`` as printed) or
+        ``"batch_mean"`` (B minus its mean over the minibatch's in-range windows, as the cost
+        advantages are centred: a B that is negative on most windows otherwise adds a positive
+        constant to every advantage, which PPO's clipped epochs turn into a shrinking policy
+        std).
       cost_normalization: ``"none"`` or ``"running_std"`` (OmniSafe's ``cost_normalize``: the
         per-step costs that the cost value net and the cost advantages see are divided by
         their running standard deviation; J_c stays in raw cost units).
@@ -139,6 +145,7 @@ class StaticConfig:
     penalty_scale: str = "one_plus_lambda"
     cost_estimate: str = "episodes"
     cost_normalization: str = "none"
+    validation_baseline: str = "none"
 
     @property
     def batch_size(self) -> int:
@@ -287,7 +294,8 @@ def validate_static(config: StaticConfig) -> StaticConfig:
         raise ValueError(f"dual_optimizer must be one of {', '.join(DUAL_OPTIMIZERS)}, "
                          f"got {config.dual_optimizer!r}")
     for name, allowed in (("cost_estimate", COST_ESTIMATES),
-                          ("cost_normalization", COST_NORMALIZATIONS)):
+                          ("cost_normalization", COST_NORMALIZATIONS),
+                          ("validation_baseline", VALIDATION_BASELINES)):
         if getattr(config, name) not in allowed:
             raise ValueError(f"{name} must be one of {', '.join(allowed)}, "
                              f"got {getattr(config, name)!r}")

@@ -21,6 +21,18 @@ def masked_mean(x: jax.Array, mask: jax.Array) -> jax.Array:
     return jnp.sum(x * mask) / jnp.maximum(jnp.sum(mask), 1.0)
 
 
+def validation_penalty(validation: jax.Array, in_range: jax.Array, baseline: str = "none"
+                       ) -> jax.Array:
+    """The B(tau^n) of Eq. 16 per sample (N,): 0 on windows out of range, and with
+    ``baseline="batch_mean"`` minus its mean over the in-range windows (so it averages 0)."""
+    penalty = jnp.where(in_range, validation, 0.0)
+    if baseline == "batch_mean":
+        return jnp.where(in_range, penalty - masked_mean(penalty, in_range), 0.0)
+    if baseline != "none":
+        raise ValueError(f"validation baseline must be none or batch_mean, got {baseline!r}")
+    return penalty
+
+
 def standardize(x: jax.Array) -> jax.Array:
     """(x - mean) / (std + 1e-8) over all entries."""
     return (x - jnp.mean(x)) / (jnp.std(x) + 1e-8)

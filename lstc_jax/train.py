@@ -55,10 +55,13 @@ STATIC_HELP = {
                      "batch_rate (batch cost per step x mean episode length)",
     "cost_normalization": "none, or running_std (costs seen by the cost critic divided by their "
                           "running std)",
+    "validation_baseline": "none (Eq. 16's lambda_s B) or batch_mean (B centred over the "
+                           "minibatch's windows)",
 }
 STATIC_CHOICES = {"algo": cfg.ALGORITHMS, "dual_optimizer": cfg.DUAL_OPTIMIZERS,
                   "penalty_scale": cfg.PENALTY_SCALES, "cost_estimate": cfg.COST_ESTIMATES,
-                  "cost_normalization": cfg.COST_NORMALIZATIONS}
+                  "cost_normalization": cfg.COST_NORMALIZATIONS,
+                  "validation_baseline": cfg.VALIDATION_BASELINES}
 HYPER_HELP = {
     "learning_rate": "Adam step size of policy, value and cost value nets",
     "validation_learning_rate": "Adam step size of the validation net",

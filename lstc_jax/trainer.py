@@ -322,7 +322,8 @@ class Trainer:
             entropy = networks.gaussian_entropy(log_std)
             if config.uses_short_term:
                 validation = nets.window_validation(p, mb.windows)
-                penalty = jnp.where(mb.window_in_range, jax.lax.stop_gradient(validation), 0.0)
+                penalty = losses.validation_penalty(jax.lax.stop_gradient(validation),
+                                                    mb.window_in_range, config.validation_baseline)
                 validation_loss = losses.validation_loss(
                     validation, mb.window_label, hp.validation_margin)
             else:

@@ -80,3 +80,20 @@ def test_penalty_scale_divides_by_one_plus_both_multipliers():
     np.testing.assert_allclose(scaled, np.asarray(plain) / 3.5, rtol=1e-6)
     with pytest.raises(ValueError, match="penalty scale"):
         losses.penalized_advantage(a, ac, b, 2.0, 0.5, "sqrt")
+
+
+@settings(max_examples=50, deadline=None)
+@given(seed=st.integers(0, 10_000))
+def test_centred_validation_penalty_averages_zero_over_the_windows_in_range(seed):
+    rng = np.random.default_rng(seed)
+    validation = jnp.asarray(rng.normal(-1.5, 1.0, 64), jnp.float32)
+    in_range = jnp.asarray(rng.uniform(size=64) < 0.7)
+    raw = np.asarray(losses.validation_penalty(validation, in_range))
+    centred = np.asarray(losses.validation_penalty(validation, in_range, "batch_mean"))
+    mask = np.asarray(in_range)
+    np.testing.assert_array_equal(raw[~mask], 0.0)
+    np.testing.assert_array_equal(centred[~mask], 0.0)
+    np.testing.assert_allclose(raw[mask], np.asarray(validation)[mask])
+    if mask.any():
+        np.testing.assert_allclose(centred[mask], raw[mask] - raw[mask].mean(), atol=1e-5)
+        assert abs(centred[mask].mean()) < 1e-5
