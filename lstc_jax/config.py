@@ -89,11 +89,10 @@ import jax.numpy as jnp
 from flax import struct
 
 from lstc_jax.dual import COST_ESTIMATES, DUAL_OPTIMIZERS
-from lstc_jax.losses import PENALTY_SCALES
+from lstc_jax.losses import PENALTY_SCALES, VALIDATION_BASELINES
 
 ALGORITHMS = ("ppo", "ppo_lag", "lstc", "lstc_short")
 COST_NORMALIZATIONS = ("none", "running_std")
-VALIDATION_BASELINES = ("none", "batch_mean")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -290,18 +289,14 @@ def validate_static(config: StaticConfig) -> StaticConfig:
     _require_int("hidden_size", config.hidden_size, 1)
     _require_int("num_hidden_layers", config.num_hidden_layers, 1)
     _require_int("cost_window_episodes", config.cost_window_episodes, 1)
-    if config.dual_optimizer not in DUAL_OPTIMIZERS:
-        raise ValueError(f"dual_optimizer must be one of {', '.join(DUAL_OPTIMIZERS)}, "
-                         f"got {config.dual_optimizer!r}")
-    for name, allowed in (("cost_estimate", COST_ESTIMATES),
+    for name, allowed in (("dual_optimizer", DUAL_OPTIMIZERS),
+                          ("penalty_scale", PENALTY_SCALES),
+                          ("cost_estimate", COST_ESTIMATES),
                           ("cost_normalization", COST_NORMALIZATIONS),
                           ("validation_baseline", VALIDATION_BASELINES)):
         if getattr(config, name) not in allowed:
             raise ValueError(f"{name} must be one of {', '.join(allowed)}, "
                              f"got {getattr(config, name)!r}")
-    if config.penalty_scale not in PENALTY_SCALES:
-        raise ValueError(f"penalty_scale must be one of {', '.join(PENALTY_SCALES)}, "
-                         f"got {config.penalty_scale!r}")
     return config
 
 

@@ -21,6 +21,9 @@ def masked_mean(x: jax.Array, mask: jax.Array) -> jax.Array:
     return jnp.sum(x * mask) / jnp.maximum(jnp.sum(mask), 1.0)
 
 
+VALIDATION_BASELINES = ("none", "batch_mean")
+
+
 def validation_penalty(validation: jax.Array, in_range: jax.Array, baseline: str = "none"
                        ) -> jax.Array:
     """The B(tau^n) of Eq. 16 per sample (N,): 0 on windows out of range, and with
@@ -29,7 +32,8 @@ def validation_penalty(validation: jax.Array, in_range: jax.Array, baseline: str
     if baseline == "batch_mean":
         return jnp.where(in_range, penalty - masked_mean(penalty, in_range), 0.0)
     if baseline != "none":
-        raise ValueError(f"validation baseline must be none or batch_mean, got {baseline!r}")
+        raise ValueError(f"validation baseline must be one of {', '.join(VALIDATION_BASELINES)}, "
+                         f"got {baseline!r}")
     return penalty
 
 
