@@ -11,6 +11,7 @@ import sys
 import time
 from pathlib import Path
 
+import jax
 import numpy as np
 import pytest
 
@@ -40,13 +41,19 @@ def same_rows(a, b):
             assert (x[key] == y[key]) or (np.isnan(x[key]) and np.isnan(y[key])), (x["iteration"], key)
 
 
-def checkpoint_arrays(directory):
+def checkpoint_payload(directory):
     from flax import serialization
 
-    payload = serialization.msgpack_restore((directory / ckpt.CHECKPOINT_NAME).read_bytes())
-    import jax
+    return serialization.msgpack_restore((directory / ckpt.CHECKPOINT_NAME).read_bytes())
 
+
+def checkpoint_arrays(directory):
+    payload = checkpoint_payload(directory)
     return jax.tree_util.tree_leaves(payload["state"]), payload["meta"]
+
+
+def checkpoint_state(directory):
+    return checkpoint_payload(directory)["state"]
 
 
 @pytest.fixture(scope="module")
@@ -127,8 +134,12 @@ def test_non_finite_loss_stops_and_keeps_the_last_good_checkpoint(tmp_path, caps
     assert "non-finite" in err and "iteration 3" in err
     _, meta = checkpoint_arrays(out)
     assert meta["iteration"] == 2
-    leaves, _ = checkpoint_arrays(out)
-    assert all(np.all(np.isfinite(np.asarray(x))) for x in leaves if np.asarray(x).dtype.kind == "f")
+    state = checkpoint_state(out)
+    # Hyperparams may hold +inf on purpose (lambda_max's default); everything learned must be finite.
+    learned = {k: v for k, v in state.items() if k != "hparams"}
+    floats = [np.asarray(x) for x in jax.tree_util.tree_leaves(learned) if np.asarray(x).dtype.kind == "f"]
+    assert floats and all(np.all(np.isfinite(x)) for x in floats)
+    assert not any(np.any(np.isnan(np.asarray(x))) for x in jax.tree_util.tree_leaves(state["hparams"]))
     assert [r["iteration"] for r in read_jsonl(out / "metrics.jsonl")] == [1, 2]
 
 
