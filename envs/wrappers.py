@@ -126,11 +126,15 @@ class AutoResetBatch:
 
     def reset_from_keys(self, keys: jax.Array, params) -> tuple[BatchState, TimeStep]:
         """Env ``i`` starts from ``env.reset(keys[i])`` and keys its later episodes from it."""
-        reset = jax.vmap(self.env.reset, in_axes=(0, None))
-        states, ts = reset(keys, params)
         base = jax.vmap(jax.random.fold_in, in_axes=(0, None))(keys, 0x5EED)
         first = jnp.ones((self.num_envs,), jnp.int32)
-        next_start, next_ts = reset(jax.vmap(start_key)(base, first), params)
+        # One vmapped reset over both key sets: one reset to compile, not two.
+        both = jnp.concatenate([keys, jax.vmap(start_key)(base, first)])
+        all_states, all_ts = jax.vmap(self.env.reset, in_axes=(0, None))(both, params)
+        states, next_start = (jax.tree_util.tree_map(lambda x: x[:self.num_envs], all_states),
+                              jax.tree_util.tree_map(lambda x: x[self.num_envs:], all_states))
+        ts, next_ts = (jax.tree_util.tree_map(lambda x: x[:self.num_envs], all_ts),
+                       jax.tree_util.tree_map(lambda x: x[self.num_envs:], all_ts))
         zeros = jnp.zeros((self.num_envs,), jnp.int32)
         batch = BatchState(env=states, next_start=next_start, next_obs=next_ts.obs,
                            next_ready=jnp.ones((self.num_envs,), bool), episode=zeros,
@@ -168,6 +172,8 @@ class AutoResetBatch:
                     next_ready=b.next_ready.at[idx].set(True, mode="drop"))
             return run
 
+        if self.small_slots == self.large_slots:  # one reset branch to compile, not two
+            return jax.lax.cond(num_stale == 0, lambda b: b, refresh_some(self.large_slots), batch)
         branch = jnp.where(num_stale == 0, 0, jnp.where(num_stale <= self.small_slots, 1, 2))
         branches = (lambda b: b, refresh_some(self.small_slots), refresh_some(self.large_slots))
         return jax.lax.switch(branch, branches, batch)

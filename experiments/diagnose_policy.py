@@ -8,7 +8,8 @@ checkpoint on the env's test (or training) maps and prints, over the episodes: h
 (arrival, out of road, time limit), crash steps per episode split into vehicle and object
 contacts, the longest contact run, the mean speed, the share of the cost from each source, the
 blocks where the exits and crashes happen, and how many exits come within 30 m of an accident
-object or on the left half of the road. ``--dump`` saves the per-step arrays for a closer look.
+object or on the left half of the road, and where the nearest car is on the vehicle-contact
+steps (ahead, behind, beside; standing or not). ``--dump`` saves the per-step arrays for a closer look.
 Only the network parameters are read from the checkpoint, so it also reads run folders of older
 formats.
 """
@@ -68,6 +69,7 @@ def rollout(networks, params, env, env_params, num_episodes: int, max_steps: int
             circle_gap = jnp.where(objects.circle_valid,
                                    jnp.linalg.norm(objects.circle_xy - ego_xy, axis=-1), jnp.inf)
             width = jnp.take_along_axis(road.road_width, seg[:, None], 1)[:, 0]
+            car_along, car_across, car_speed = jax.vmap(nearest_car)(states.ego.kin, states.traffic)
             out = dict(running=running, block_kind=kind,
                        object_distance=jnp.minimum(box_gap.min(-1), circle_gap.min(-1)),
                        left_half=states.ego.d < 0.5 * width,
@@ -75,7 +77,8 @@ def rollout(networks, params, env, env_params, num_episodes: int, max_steps: int
                        curvature=jnp.take_along_axis(road.curvature, seg[:, None], 1)[:, 0], cost=ts.cost, crash_vehicle=info.crash_vehicle,
                        crash_object=info.crash_object, out_of_road=info.out_of_road,
                        arrive=info.arrive_dest, truncated=ts.truncated, speed=info.speed_kmh,
-                       completion=info.route_completion, feasibility=info.feasibility)
+                       completion=info.route_completion, feasibility=info.feasibility,
+                       car_along=car_along, car_across=car_across, car_speed=car_speed)
             return (states, ts.obs, running & ~ts.done), out
 
         _, out = jax.lax.scan(body, (states, ts.obs, jnp.ones(num_episodes, bool)),
@@ -83,6 +86,20 @@ def rollout(networks, params, env, env_params, num_episodes: int, max_steps: int
         return out
 
     return {k: np.asarray(v) for k, v in jax.jit(run)(jax.random.key(seed)).items()}
+
+
+def nearest_car(kin, traffic):
+    """The nearest traffic car's position in the ego's frame (m ahead, m to the left) and its
+    speed (km/h); ``inf`` without one."""
+    rel = traffic.xy - jnp.stack([kin.x, kin.y])
+    gap = jnp.where(traffic.valid, jnp.linalg.norm(rel, axis=-1), jnp.inf)
+    i = jnp.argmin(gap)
+    c, s = jnp.cos(kin.heading), jnp.sin(kin.heading)
+    along = rel[i, 0] * c + rel[i, 1] * s
+    across = -rel[i, 0] * s + rel[i, 1] * c
+    found = jnp.isfinite(gap[i])
+    return (jnp.where(found, along, jnp.inf), jnp.where(found, across, jnp.inf),
+            jnp.where(found, traffic.speed[i] * 3.6, jnp.inf))
 
 
 def longest_run(flags: np.ndarray) -> int:
@@ -115,6 +132,22 @@ def summarise(out: dict[str, np.ndarray]) -> dict[str, float]:
     crash_kinds = out["block_kind"][m("crash_vehicle") | m("crash_object")]
     crash_by_block = {BLOCK_IDS.get(int(k), str(int(k))): int((crash_kinds == k).sum())
                       for k in np.unique(crash_kinds)}
+    vehicle_steps = m("crash_vehicle")
+    along = out["car_along"][vehicle_steps]
+    across = out["car_across"][vehicle_steps]
+    stood = out["speed"][vehicle_steps] < 1.0
+    ahead = (along > 2.0) & (np.abs(across) < 2.0)
+    behind = (along < -2.0) & (np.abs(across) < 2.0)
+    vehicle_contacts = {
+        "steps": int(vehicle_steps.sum()),
+        "car_ahead": int(ahead.sum()), "car_behind": int(behind.sum()),
+        "car_beside": int((~ahead & ~behind).sum()),
+        "ego_standing": int(stood.sum()),
+        "ego_standing_car_behind": int((stood & behind).sum()),
+        "car_standing": int((out["car_speed"][vehicle_steps] < 1.0).sum()),
+        "traffic_car_within_6m": int((np.hypot(along, across) < 6.0).sum()),
+        "accident_object_within_6m": int((out["object_distance"][vehicle_steps] < 6.0).sum()),
+    }
     return {
         "episodes": n,
         "success": float(m("arrive").any(0).mean()),
@@ -136,6 +169,7 @@ def summarise(out: dict[str, np.ndarray]) -> dict[str, float]:
         "exits_within_30m_of_an_accident_object": int((exit_distance < 30.0).sum()),
         "exits_on_the_left_half": int(out["left_half"][exits].sum()),
         "exit_speed_kmh_mean": float(exit_speed.mean()) if exits.any() else float("nan"),
+        "vehicle_contact_steps_by_geometry": vehicle_contacts,
         "feasible_state_rate": float(((out["feasibility"] == 1) & live).sum() / max(live.sum(), 1)),
     }
 

@@ -270,6 +270,25 @@ def test_step_is_traced_once_per_shape():
         traced_step(state, jnp.zeros(2), one_map)
 
 
+def _avals(tree):
+    return [(jax.tree_util.keystr(path), x.shape, x.dtype, x.weak_type)
+            for path, x in jax.tree_util.tree_flatten_with_path(tree)[0]]
+
+
+@pytest.mark.parametrize("env_id", ["SafeDrive-v0", "SafeDrive-v1"])
+def test_reset_and_step_return_states_of_one_type(env_id):
+    """A state leaf that reset makes weakly typed (or of another dtype) and step makes strong
+    compiles every jitted step twice: once for the first state, once for the ones after."""
+    env = envs.make(env_id)
+    p = env.default_params
+    state = jax.eval_shape(env.reset, jax.random.key(0), p)[0]
+    assert _avals(jax.eval_shape(env.step, state, jnp.zeros(2), p)[0]) == _avals(state)
+    batch = envs.wrappers.AutoResetBatch(env, 3)
+    batch_state = jax.eval_shape(batch.reset, jax.random.key(0), p)[0]
+    after = jax.eval_shape(batch.step, batch_state, jnp.zeros((3, 2)), p)[0]
+    assert _avals(after) == _avals(batch_state)
+
+
 def test_params_overrides_keep_the_default_dtypes():
     """An override given as a Python int (``traffic_density=0``) must not change a leaf's dtype:
     otherwise the jitted step retraces (and batching params of mixed dtypes fails)."""

@@ -215,7 +215,8 @@ def sample_traffic(key: jax.Array, road: RoadMap, config: EnvConfig, params: Env
     # (reference line), 5 m clear of its end.
     slot_seg = jnp.broadcast_to(rows[:, None, None], (R, nl, M))
     slot_lane = jnp.broadcast_to(jnp.arange(nl)[None, :, None], (R, nl, M))
-    slot_s = jnp.broadcast_to(SPAWN_GAP * (jnp.arange(M) + 0.5)[None, None, :], (R, nl, M))
+    slot_s = jnp.broadcast_to(SPAWN_GAP * (jnp.arange(M, dtype=jnp.float32) + 0.5)[None, None, :],
+                              (R, nl, M))
     seg_block = jnp.where(road.valid & (road.block >= 1), road.block, 0)
     # Per-row lookups gathered once per row (R,) and broadcast: gathering them per slot, and the
     # reference line's trigonometry per lane, cost more than the rest of a reset.
