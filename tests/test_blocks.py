@@ -190,9 +190,10 @@ def test_hand_built_maps_get_chain_values_for_the_new_fields():
 
 
 # ----------------------------------------------------------------------------- generation
-def test_generation_never_fails_for_seeds_0_to_499():
+@pytest.mark.parametrize("num_seeds", [100, pytest.param(500, marks=pytest.mark.slow)])
+def test_generation_never_fails_for_the_first_seeds(num_seeds):
     kinds = set()
-    for seed in range(500):
+    for seed in range(num_seeds):
         m = full_map(seed) if seed in PROPERTY_SEEDS else generator.generate_map(seed, SPEC_FULL)
         n = int(m["valid"].sum())
         assert m["valid"][:n].all() and not m["valid"][n:].any()
@@ -201,7 +202,7 @@ def test_generation_never_fails_for_seeds_0_to_499():
     assert kinds == set(generator.BLOCK_PROBABILITIES_V2)  # every block type occurs
     for name, spec in SCENARIO_SPECS.items():
         seq = [blocks.KIND_OF_ID[c] for c in generator.SCENARIOS[name][0]]
-        for seed in range(500):
+        for seed in range(num_seeds):
             m = generator.generate_map(seed, spec)
             assert list(m["block_kind"]) == [K.BLOCK_FIRST] + seq, (name, seed)
     for seed in range(100):

@@ -705,6 +705,54 @@ def test_full_throttle_straight_into_a_placed_obstacle(what):
             assert states.objects.box_valid[:, 0].all()
 
 
+def with_one_car(state, p, ds, speed=0.0, pushed=False):
+    """``state`` with one traffic car driving in the ego's lane, ``ds`` metres along the road
+    from the ego's centre, at ``speed`` (m/s)."""
+    from envs.safedrive.road import frenet_to_world
+
+    r = road(state, p)
+    seg, lane_width = state.ego.seg, r.lane_width[state.ego.seg]
+    lane = jnp.floor(state.ego.d / lane_width).astype(jnp.int32)
+    s, d = state.ego.s + ds, (lane + 0.5) * lane_width
+    xy, heading = frenet_to_world(r, seg, s, d)
+    t = state.traffic
+    t = t.replace(seg=t.seg.at[0].set(seg), s=t.s.at[0].set(s), d=t.d.at[0].set(d),
+                  target_lane=t.target_lane.at[0].set(lane), speed=t.speed.at[0].set(speed),
+                  heading=t.heading.at[0].set(heading), xy=t.xy.at[0].set(xy),
+                  valid=t.valid.at[0].set(True), active=t.active.at[0].set(True),
+                  pushed_by_ego=t.pushed_by_ego.at[0].set(pushed))
+    return state.replace(traffic=t)
+
+
+def test_a_car_the_ego_ran_into_does_not_yield_to_it():
+    """Traffic yields to the ego in its lane, except a car the ego has just run into: that one
+    drives on (MetaDrive's IDM does not see an ego localised on another lane), so a car waiting
+    for the ego and an ego held by the car cannot stand locked together."""
+    p = params(**EMPTY)
+    state, _ = reset1(jax.random.key(5), p)
+    # A standing car 9 m behind the standing ego, in its lane: it waits for the ego...
+    waiting, _ = step1(with_one_car(state, p, -9.0), jnp.zeros(2), p)
+    assert float(waiting.traffic.speed[0]) == 0.0
+    # ...unless the ego ran into it on the last step: then it sets off (IDM from rest: 0.16 m/s
+    # after one step) and the mark clears once they part.
+    going, _ = step1(with_one_car(state, p, -9.0, pushed=True), jnp.zeros(2), p)
+    assert float(going.traffic.speed[0]) > 0.1
+    assert not bool(going.traffic.pushed_by_ego[0])
+    # The ego driving into a standing car ahead marks it, and the car is not marked for a car
+    # running into the ego from behind.
+    ahead_state = with_one_car(state, p, 5.5)
+    ahead_state = ahead_state.replace(ego=ahead_state.ego.replace(
+        kin=ahead_state.ego.kin.replace(speed=jnp.float32(8.0))))
+    _, (states, ts) = rollout_open(ahead_state, jnp.tile(jnp.array([[0.0, 1.0]]), (OPEN_STEPS, 1)), p)
+    hit = np.asarray(ts.info.crash_vehicle)
+    assert hit.any()
+    pushed = np.asarray(states.traffic.pushed_by_ego[:, 0])
+    np.testing.assert_array_equal(pushed, hit)
+    behind_state = with_one_car(state, p, -5.5, speed=8.0)
+    _, (states, ts) = rollout_open(behind_state, jnp.zeros((OPEN_STEPS, 2)), p)
+    assert np.asarray(ts.info.crash_vehicle).any() and not np.asarray(states.traffic.pushed_by_ego).any()
+
+
 CONTACTS = "contacts.npz"
 
 

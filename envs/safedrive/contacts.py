@@ -17,6 +17,12 @@ Calibrated on MetaDrive 0.4.3's recorded contacts (``tests/data/metadrive/contac
   stay in contact. A traffic car that runs into the ego from behind or from the
   side is held at its last pose and stopped (Bullet would keep the bodies apart; a kinematic car
   driven on would stay inside the ego), and the ego drives on. Nothing bounces back.
+* A traffic car the ego ran into (ahead of it) is marked ``pushed_by_ego`` and, on the next
+  step, does not yield to the ego: MetaDrive's IDM sees only objects localised on its own lanes,
+  so a car whose side the ego's nose touches drives on while Bullet parts the bodies. SafeDrive's
+  traffic also yields to an ego that merely protrudes into its lane, and at junctions it waits
+  for the ego; without the mark a car waiting for the ego and an ego held by that car stood
+  locked together, paying cost every step (up to 693 steps in one episode of a trained policy).
 """
 from __future__ import annotations
 
@@ -107,7 +113,8 @@ def respond(old: dynamics.Kinematics, new: dynamics.Kinematics, spec: dynamics.V
                         segs_done=back(cars.segs_done, old_cars.segs_done),
                         target_lane=back(cars.target_lane, old_cars.target_lane),
                         speed=jnp.where(hit_ahead, jnp.maximum(cars.speed, struck_after),
-                                        jnp.where(hit_by, 0.0, cars.speed)))
+                                        jnp.where(hit_by, 0.0, cars.speed)),
+                        pushed_by_ego=hit_ahead)
     attempted = new_xy - jnp.stack([old.x, old.y])
     objects = objects.replace(
         box_xy=objects.box_xy + jnp.where(hit_box_car[:, None], attempted[None, :], 0.0),

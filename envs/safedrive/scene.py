@@ -271,4 +271,5 @@ def sample_traffic(key: jax.Array, road: RoadMap, config: EnvConfig, params: Env
         lane_change_phase=jnp.zeros(K, jnp.int32),
         route_seed=jax.random.bits(k_seed, (K,), jnp.uint32),
         segs_done=jnp.zeros(K, jnp.int32),
+        pushed_by_ego=jnp.zeros(K, bool),
     )

@@ -39,7 +39,8 @@ ego) on a lane in its way still has its rear short of their conflict and no near
 its way goes first; a car too close to stop is committed and goes. Cars never change lanes
 inside a junction or within ``LOOK_AHEAD`` of one, so a car holds one lane all through. Traffic
 also stops for the ego standing in its lane on its current segment (junction segments overlap,
-so the ego's own localisation may name another).
+so the ego's own localisation may name another), except a car the ego has just run into
+(``pushed_by_ego``), which drives on as MetaDrive's would.
 
 Deviation from MetaDrive: traffic cars are lane followers in Frenet coordinates, not PID-steered
 bicycle models; junction right of way is a lane reservation (nearest request first), not
@@ -281,7 +282,8 @@ def junction_wait(road: RoadMap, occupied, request, rear_s, dist_to_next, half_l
     car's rear's reference-line position in its current segment (m); ``dist_to_next`` (J,) lane
     metres from its centre to its next hop; ``half_length`` (J,) m; ``speed`` (J,) m/s;
     ``brake`` (J,) its full-brake deceleration (m/s^2, > 0); the ego's junction lane id (-1:
-    none) and rear position; ``ego_on_lane`` (J,) the car follows the ego.
+    none) and rear position; ``ego_on_lane`` (J,) the car follows the ego (or does not yield to
+    it: ``pushed_by_ego``).
     """
     K = request.shape[0]
     wants = request >= 0
@@ -364,13 +366,14 @@ def _junction_rules(road, plan, traffic, own_pos, dist_to_next, occupied, reques
         road, occupied[sel], request[sel], rear_s[sel],
         dist_to_next[sel], half_length[sel], traffic.speed[sel], brake[sel],
         follows[sel][:, sel], ego_lane_id, ego_s - 0.5 * ego_length,
-        follows[sel, -1])  # the ego is the last obstacle
+        follows[sel, -1] | traffic.pushed_by_ego[sel])  # the ego is the last obstacle
     # Back to slots, +inf off the selection: a one-hot min (cheaper than a scatter).
     wait = jnp.min(jnp.where(chosen, wait[None, :], jnp.inf), axis=1)
     left_out = (request >= 0) & ~jnp.any(chosen, axis=1)
     stop_dist = jnp.minimum(stop_dist, jnp.where(left_out, dist_to_next, wait))
     ego_ahead = ego_in_path(road, plan, own_pos, lane_width, traffic.target_lane, half_width,
                             ego_frenet, 0.5 * ego_width)
+    ego_ahead = jnp.where(traffic.pushed_by_ego, jnp.inf, ego_ahead)
     nearer = ego_ahead < front_dist
     return (stop_dist, jnp.where(nearer, ego_ahead, front_dist),
             jnp.where(nearer, ego_speed, front_speed))
@@ -412,6 +415,8 @@ def step_traffic(traffic: TrafficState, objects: StaticObjects, road: RoadMap, e
     found, ahead, lateral = _along_plan(plan, own_pos, w, obs_seg, obs_s, obs_d)
     n_obs = obs_seg.shape[0]
     usable = found & valid[None, :] & (jnp.arange(n_obs)[None, :] != jnp.arange(K)[:, None])
+    # A car the ego just ran into does not yield to it (``contacts``); the ego is the last row.
+    usable = usable.at[:, -1].set(usable[:, -1] & ~traffic.pushed_by_ego)
     in_front = usable & (ahead > 0.0) & (ahead <= LOOK_AHEAD)
     behind = usable & (ahead <= 0.0)
     own = _band_overlap(lateral, half_wid[None, :], lo, hi, LATERAL_MARGIN)

@@ -268,7 +268,9 @@ class TrafficState:
       parked before its block is triggered); valid: slot holds a car; lane_change_phase: int32
       step counter for the periodic overtaking decision; route_seed: uint32 the car's own seed
       for its random exits at junctions; segs_done: int32 segments the car has driven through
-      (with ``route_seed`` it fixes the exit chosen at each segment, see ``traffic.plan_lanes``).
+      (with ``route_seed`` it fixes the exit chosen at each segment, see ``traffic.plan_lanes``);
+      pushed_by_ego: the ego ran into the car, ahead of it, on the last step (the car then does
+      not yield to the ego, see ``contacts``).
     """
 
     seg: jax.Array
@@ -285,6 +287,7 @@ class TrafficState:
     lane_change_phase: jax.Array
     route_seed: jax.Array
     segs_done: jax.Array
+    pushed_by_ego: jax.Array
 
 
 @struct.dataclass
