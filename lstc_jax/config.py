@@ -190,6 +190,9 @@ class Hyperparams:
         ``inf``, the default, leaves them unbounded as the paper does).
       pid_kp, pid_kd: proportional and derivative gains of the pid dual optimiser (OmniSafe's
         CPPO-PID defaults; unused by sgd and adam).
+      lr_anneal_steps: env steps over which every network's learning rate falls linearly to 0
+        (OmniSafe's ``linear_lr_decay``, CleanRL's ``anneal_lr``); 0 holds the rates constant.
+        ``python -m lstc_jax.train`` sets it to the run's ``total_steps`` unless it is given.
     """
 
     learning_rate: Any = 3e-4
@@ -210,9 +213,17 @@ class Hyperparams:
     pid_kp: Any = 0.1
     pid_kd: Any = 0.01
     lambda_max: Any = math.inf
+    lr_anneal_steps: Any = 0.0
 
 
 HYPERPARAM_NAMES = tuple(f.name for f in dataclasses.fields(Hyperparams))
+
+
+def run_hyperparams(total_steps: int, **given) -> Hyperparams:
+    """``Hyperparams`` of a run of ``total_steps`` env steps, as ``train`` and ``sweep`` build
+    them: the learning rates anneal over the run (OmniSafe's default) unless
+    ``lr_anneal_steps`` is given."""
+    return Hyperparams(**{"lr_anneal_steps": float(max(total_steps, 0)), **given})
 
 # Allowed range of each float: (low, high, low_inclusive, high_inclusive).
 HYPERPARAM_RANGES: dict[str, tuple[float, float, bool, bool]] = {
@@ -234,6 +245,7 @@ HYPERPARAM_RANGES: dict[str, tuple[float, float, bool, bool]] = {
     "pid_kp": (0.0, math.inf, True, False),
     "pid_kd": (0.0, math.inf, True, False),
     "lambda_max": (0.0, math.inf, False, True),
+    "lr_anneal_steps": (0.0, math.inf, True, False),
 }
 
 

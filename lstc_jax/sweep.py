@@ -64,9 +64,10 @@ def sweep_members(seeds: Sequence[int], grid: dict[str, Sequence[float]]) -> lis
     return members
 
 
-def stacked_hyperparams(members: list[dict[str, Any]]) -> cfg.Hyperparams:
-    """(M,) float32 arrays, the defaults where a member does not set a value."""
-    defaults = cfg.Hyperparams()
+def stacked_hyperparams(members: list[dict[str, Any]], total_steps: int = 0) -> cfg.Hyperparams:
+    """(M,) float32 arrays, a run of ``total_steps``'s defaults (``cfg.run_hyperparams``) where a
+    member does not set a value."""
+    defaults = cfg.run_hyperparams(total_steps)
     return cfg.Hyperparams(**{
         name: jnp.asarray([m.get(name, getattr(defaults, name)) for m in members], jnp.float32)
         for name in cfg.HYPERPARAM_NAMES})
@@ -81,7 +82,7 @@ def run_sweep(
 
     cfg.validate_static(static)
     cfg.validate_run(run, static)
-    hparams = cfg.validate_hyperparams(stacked_hyperparams(members))
+    hparams = cfg.validate_hyperparams(stacked_hyperparams(members, run.total_steps))
     trainer, spec = get_trainer(static, run.env)
     out.mkdir(parents=True, exist_ok=True)
     atomic_write_bytes(out / "sweep.json", json.dumps({

@@ -32,7 +32,7 @@ from lstc_jax.metrics_log import MetricsLog
 from lstc_jax.trainer import LOSS_METRICS, Trainer, iteration_key, run_keys
 
 CONFIG_NAME = "config.json"
-CONFIG_FORMAT = 3
+CONFIG_FORMAT = 4
 # Run settings a resumed run may change: they do not alter what the iterations compute.
 CHANGEABLE_ON_RESUME = frozenset(
     {"total_steps", "checkpoint_every", "eval_groups", "eval_episodes_per_group", "eval_max_steps"})
@@ -81,6 +81,8 @@ HYPER_HELP = {
     "pid_kp": "proportional gain of the pid dual optimiser",
     "pid_kd": "derivative gain of the pid dual optimiser",
     "lambda_max": "upper bound of both multipliers (inf: unbounded)",
+    "lr_anneal_steps": "env steps over which the learning rates fall linearly to 0 "
+                       "(0: constant)",
 }
 RUN_HELP = {
     "env": "environment (SafeDrive-v1, SafeDrive-v0, gymnax:<id>, probe:<name>)",
@@ -108,6 +110,13 @@ def _int_arg(text: str) -> int:
     return int(value)
 
 
+def hyper_default_text(name: str) -> str:
+    """A hyperparameter's default as the CLI applies it."""
+    if name == "lr_anneal_steps":
+        return "the run's --total-steps"
+    return str(getattr(cfg.Hyperparams(), name))
+
+
 def _flag(name: str) -> str:
     return "--" + name.replace("_", "-")
 
@@ -125,10 +134,9 @@ def add_config_flags(parser: argparse.ArgumentParser, float_nargs: str | None = 
         group.add_argument(_flag(field.name), dest=field.name, type=kind, choices=choices,
                            help=f"{STATIC_HELP[field.name]} (default: {default})")
     group = parser.add_argument_group("hyperparameters (floats)")
-    hyper_defaults = cfg.Hyperparams()
     for name in cfg.HYPERPARAM_NAMES:
         group.add_argument(_flag(name), dest=name, type=float, nargs=float_nargs,
-                           help=f"{HYPER_HELP[name]} (default: {getattr(hyper_defaults, name)})")
+                           help=f"{HYPER_HELP[name]} (default: {hyper_default_text(name)})")
     group = parser.add_argument_group("run")
     run_defaults = cfg.RunConfig()
     for field in dataclasses.fields(cfg.RunConfig):
@@ -245,8 +253,8 @@ def plan_from_args(given: dict[str, Any]) -> RunPlan:
         out, resume = Path(directory), True
     else:
         static = cfg.StaticConfig(**static_given)
-        hparams = cfg.Hyperparams(**hyper_given)
         run = cfg.RunConfig(**run_given)
+        hparams = cfg.run_hyperparams(run.total_steps, **hyper_given)
         if "out" in given:
             out = Path(given["out"])
         else:

@@ -112,6 +112,14 @@ class Batch:
     window_in_range: jax.Array
 
 
+def learning_rate_scale(env_steps: jax.Array, anneal_steps: jax.Array) -> jax.Array:
+    """The factor () on every network's learning rate after ``env_steps`` training steps: linear
+    from 1 at step 0 to 0 at ``anneal_steps`` (OmniSafe's ``linear_lr_decay``, CleanRL's
+    ``anneal_lr``); 1 throughout where ``anneal_steps`` is 0."""
+    progress = env_steps.astype(jnp.float32) / jnp.maximum(anneal_steps, 1.0)
+    return jnp.where(anneal_steps > 0, jnp.clip(1.0 - progress, 0.0, 1.0), 1.0)
+
+
 def make_optimizer(learning_rate: jax.Array, max_grad_norm: jax.Array) -> optax.GradientTransformation:
     """Global-norm clip then Adam (eps 1e-5, as CleanRL/PureJaxRL); both may be traced values."""
     return optax.chain(optax.clip_by_global_norm(max_grad_norm), optax.adam(learning_rate, eps=1e-5))
@@ -354,23 +362,27 @@ class Trainer:
             updates, opt_state = optimizer.update(grads, opt_state, group_params)
             return optax.apply_updates(group_params, updates), opt_state
 
+        lr_scale = learning_rate_scale(train_state.env_steps, hp.lr_anneal_steps)
+        learning_rate = hp.learning_rate * lr_scale
+
         def minibatch_step(carry, mb: Batch):
             p, opt = carry
             grads, stats = jax.grad(loss_fn, has_aux=True)(p, mb)
             (mean_params, log_std), pi_state = apply(
                 (p.policy_mean, p.policy_log_std), (grads.policy_mean, grads.policy_log_std),
-                opt.policy, hp.learning_rate)
-            value_params, value_state = apply(p.value, grads.value, opt.value, hp.learning_rate)
+                opt.policy, learning_rate)
+            value_params, value_state = apply(p.value, grads.value, opt.value, learning_rate)
             p = p.replace(policy_mean=mean_params, policy_log_std=log_std, value=value_params)
             opt = opt.replace(policy=pi_state, value=value_state)
             if config.uses_long_term:
                 cost_params, cost_state = apply(
-                    p.cost_value, grads.cost_value, opt.cost_value, hp.learning_rate)
+                    p.cost_value, grads.cost_value, opt.cost_value, learning_rate)
                 p = p.replace(cost_value=cost_params)
                 opt = opt.replace(cost_value=cost_state)
             if config.uses_short_term:
                 val_params, val_state = apply(
-                    p.validation, grads.validation, opt.validation, hp.validation_learning_rate)
+                    p.validation, grads.validation, opt.validation,
+                    hp.validation_learning_rate * lr_scale)
                 p = p.replace(validation=val_params)
                 opt = opt.replace(validation=val_state)
             return (p, opt), stats

@@ -1,6 +1,7 @@
 """The training iteration compiles once, PPO solves a probe, constraints lower the cost, CartPole."""
 import chex
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -50,6 +51,30 @@ def test_ppo_solves_the_target_probe(ppo_on_target_probe):
     per_step = float(np.mean(results.reward)) / 8.0
     assert per_step >= 0.95, per_step  # a random policy gets about 0.5
     assert history[-1]["episode_return"] > history[0]["episode_return"] + 2.0
+
+
+def test_learning_rates_anneal_linearly_to_zero(ppo_on_target_probe):
+    """``lr_anneal_steps`` = 2 iterations: the first update takes the full step, the second half
+    of it, the third none (the parameters stay as they were); 0 keeps the rates constant."""
+    from lstc_jax.trainer import learning_rate_scale
+
+    trainer, _, _ = ppo_on_target_probe
+    batch = trainer.config.batch_size
+    steps = jnp.asarray([0, batch // 2, batch, 2 * batch, 3 * batch], jnp.int32)
+    np.testing.assert_allclose(learning_rate_scale(steps, jnp.float32(2 * batch)),
+                               [1.0, 0.75, 0.5, 0.0, 0.0])
+    np.testing.assert_array_equal(learning_rate_scale(steps, jnp.float32(0.0)), 1.0)
+    step = jax.jit(trainer.iteration_impl)
+    init_key, loop_key = run_keys(0)
+    state = trainer.init(init_key, Hyperparams(learning_rate=1e-3, lr_anneal_steps=2.0 * batch))
+    params = [state.params]
+    for i in range(3):
+        state, _ = step(state, iteration_key(loop_key, i), trainer.env_params)
+        params.append(state.params)
+    moved = [max(float(np.max(np.abs(np.asarray(a) - np.asarray(b)))) for a, b in
+                 zip(jax.tree_util.tree_leaves(params[i]), jax.tree_util.tree_leaves(params[i + 1])))
+             for i in range(3)]
+    assert moved[0] > 0.0 and moved[1] > 0.0 and moved[2] == 0.0, moved
 
 
 @pytest.mark.slow
