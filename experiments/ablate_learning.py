@@ -33,6 +33,8 @@ VARIANTS = {
     "no_penalty_scale": (["--penalty-scale", "none"], "Eq. 16 without the 1 + lambda divisor"),
     "td0_targets": (["--value-target-lambda", "0"], "Eqs. 17-18's one-step TD targets"),
     "no_margin": (["--validation-margin", "0"], "Eqs. 11-12's hinges at 0"),
+    "constant_lr": (["--lr-anneal-steps", "0"],
+                    "constant learning rates (the paper gives no schedule; the last release)"),
     "pid_dual": (["--dual-optimizer", "pid", "--alpha-l", "0.005"],
                  "an option, not a revert: the PID Lagrangian (K_i 0.005, K_p 0.1, K_d 0.01)"),
     "batch_rate_jc": (["--cost-estimate", "batch_rate"],

@@ -78,6 +78,9 @@ README lists them with their ablation):
 * ``penalty_scale = "one_plus_lambda"`` (OmniSafe): the penalised advantage of Eq. 16 divided by
   ``1 + lambda_l + lambda_s`` (``--penalty-scale none`` restores Eq. 16).
 * ``value_target_lambda = 0.95`` and ``validation_margin = 1``, above.
+* ``lr_anneal_steps = 1e7``: every learning rate falls linearly to 0 over the paper's 1e7 steps
+  (OmniSafe's ``linear_lr_decay``, CleanRL's ``anneal_lr``; the paper gives no schedule). With constant rates (``--lr-anneal-steps 0``) the evaluation cost of LSTC
+  seed 0 at 1e7 steps was 7.10 +- 7.47 against 3.53 +- 1.57 annealed (success 0.725 both).
 """
 from __future__ import annotations
 
@@ -192,7 +195,9 @@ class Hyperparams:
         CPPO-PID defaults; unused by sgd and adam).
       lr_anneal_steps: env steps over which every network's learning rate falls linearly to 0
         (OmniSafe's ``linear_lr_decay``, CleanRL's ``anneal_lr``); 0 holds the rates constant.
-        ``python -m lstc_jax.train`` sets it to the run's ``total_steps`` unless it is given.
+        The default is the paper's budget of 1e7 steps, fixed rather than tied to a run's
+        ``total_steps`` so that a run resumed with a larger ``total_steps`` continues exactly;
+        give a longer run its own length here.
     """
 
     learning_rate: Any = 3e-4
@@ -213,17 +218,10 @@ class Hyperparams:
     pid_kp: Any = 0.1
     pid_kd: Any = 0.01
     lambda_max: Any = math.inf
-    lr_anneal_steps: Any = 0.0
+    lr_anneal_steps: Any = 1e7
 
 
 HYPERPARAM_NAMES = tuple(f.name for f in dataclasses.fields(Hyperparams))
-
-
-def run_hyperparams(total_steps: int, **given) -> Hyperparams:
-    """``Hyperparams`` of a run of ``total_steps`` env steps, as ``train`` and ``sweep`` build
-    them: the learning rates anneal over the run (OmniSafe's default) unless
-    ``lr_anneal_steps`` is given."""
-    return Hyperparams(**{"lr_anneal_steps": float(max(total_steps, 0)), **given})
 
 # Allowed range of each float: (low, high, low_inclusive, high_inclusive).
 HYPERPARAM_RANGES: dict[str, tuple[float, float, bool, bool]] = {

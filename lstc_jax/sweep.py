@@ -64,10 +64,9 @@ def sweep_members(seeds: Sequence[int], grid: dict[str, Sequence[float]]) -> lis
     return members
 
 
-def stacked_hyperparams(members: list[dict[str, Any]], total_steps: int = 0) -> cfg.Hyperparams:
-    """(M,) float32 arrays, a run of ``total_steps``'s defaults (``cfg.run_hyperparams``) where a
-    member does not set a value."""
-    defaults = cfg.run_hyperparams(total_steps)
+def stacked_hyperparams(members: list[dict[str, Any]]) -> cfg.Hyperparams:
+    """(M,) float32 arrays, the defaults where a member does not set a value."""
+    defaults = cfg.Hyperparams()
     return cfg.Hyperparams(**{
         name: jnp.asarray([m.get(name, getattr(defaults, name)) for m in members], jnp.float32)
         for name in cfg.HYPERPARAM_NAMES})
@@ -82,7 +81,7 @@ def run_sweep(
 
     cfg.validate_static(static)
     cfg.validate_run(run, static)
-    hparams = cfg.validate_hyperparams(stacked_hyperparams(members, run.total_steps))
+    hparams = cfg.validate_hyperparams(stacked_hyperparams(members))
     trainer, spec = get_trainer(static, run.env)
     out.mkdir(parents=True, exist_ok=True)
     atomic_write_bytes(out / "sweep.json", json.dumps({

@@ -110,13 +110,6 @@ def _int_arg(text: str) -> int:
     return int(value)
 
 
-def hyper_default_text(name: str) -> str:
-    """A hyperparameter's default as the CLI applies it."""
-    if name == "lr_anneal_steps":
-        return "the run's --total-steps"
-    return str(getattr(cfg.Hyperparams(), name))
-
-
 def _flag(name: str) -> str:
     return "--" + name.replace("_", "-")
 
@@ -134,9 +127,10 @@ def add_config_flags(parser: argparse.ArgumentParser, float_nargs: str | None = 
         group.add_argument(_flag(field.name), dest=field.name, type=kind, choices=choices,
                            help=f"{STATIC_HELP[field.name]} (default: {default})")
     group = parser.add_argument_group("hyperparameters (floats)")
+    hyper_defaults = cfg.Hyperparams()
     for name in cfg.HYPERPARAM_NAMES:
         group.add_argument(_flag(name), dest=name, type=float, nargs=float_nargs,
-                           help=f"{HYPER_HELP[name]} (default: {hyper_default_text(name)})")
+                           help=f"{HYPER_HELP[name]} (default: {getattr(hyper_defaults, name)})")
     group = parser.add_argument_group("run")
     run_defaults = cfg.RunConfig()
     for field in dataclasses.fields(cfg.RunConfig):
@@ -253,8 +247,8 @@ def plan_from_args(given: dict[str, Any]) -> RunPlan:
         out, resume = Path(directory), True
     else:
         static = cfg.StaticConfig(**static_given)
+        hparams = cfg.Hyperparams(**hyper_given)
         run = cfg.RunConfig(**run_given)
-        hparams = cfg.run_hyperparams(run.total_steps, **hyper_given)
         if "out" in given:
             out = Path(given["out"])
         else:

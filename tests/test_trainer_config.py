@@ -76,7 +76,8 @@ def test_checkpoint_of_another_shape_is_refused(tmp_path):
         ckpt.load_checkpoint(tmp_path, {"w": jnp.zeros((4,)), "key": jax.random.key(0)})
 
 
-def test_the_cli_anneals_the_learning_rates_over_the_run_unless_told(tmp_path):
+
+def test_the_learning_rates_anneal_over_the_papers_budget_unless_told(tmp_path):
     from lstc_jax.train import build_parser, plan_from_args
 
     def plan(*flags):
@@ -84,8 +85,8 @@ def test_the_cli_anneals_the_learning_rates_over_the_run_unless_told(tmp_path):
                                                 str(tmp_path / "r"), *flags]))
         return plan_from_args(given)
 
-    assert float(plan().hparams.lr_anneal_steps) == 5e6
+    # Fixed, not the run's length: a run resumed with more steps keeps its schedule.
+    assert float(plan().hparams.lr_anneal_steps) == float(Hyperparams().lr_anneal_steps) == 1e7
     assert float(plan("--lr-anneal-steps", "0").hparams.lr_anneal_steps) == 0.0
-    assert float(Hyperparams().lr_anneal_steps) == 0.0  # the Python API's rates stay constant
     with pytest.raises(ValueError, match="lr_anneal_steps"):
         plan("--lr-anneal-steps", "-1")
