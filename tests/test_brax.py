@@ -6,7 +6,7 @@ import pytest
 
 brax_ppo = pytest.importorskip("brax.training.agents.ppo.train")
 
-import envs  # noqa: E402
+import env_fixtures  # noqa: E402
 from envs.adapters.brax import SafeDriveBraxEnv  # noqa: E402
 
 OVERRIDES = dict(traffic_density=0.0, accident_prob=0.0)
@@ -14,12 +14,12 @@ OVERRIDES = dict(traffic_density=0.0, accident_prob=0.0)
 
 def test_brax_env_matches_safedrive_step_for_step():
     brax_env = SafeDriveBraxEnv(**OVERRIDES)
-    env = envs.make("SafeDrive-v0")
-    params = env.make_params(**OVERRIDES)
+    params = env_fixtures.params(**OVERRIDES)
     key = jax.random.key(7)
     b_state = jax.jit(brax_env.reset)(key)
-    s_state, ts = jax.jit(env.reset)(key, params)
-    b_step, s_step = jax.jit(brax_env.step), jax.jit(env.step)
+    # SafeDrive's side through the suite's shared jitted reset and step (compiled once).
+    s_state, ts = env_fixtures.reset1(key, params)
+    b_step, s_step = jax.jit(brax_env.step), env_fixtures.step1
     action = jnp.array([0.05, 1.0])
     for _ in range(5):
         b_state = b_step(b_state, action)
@@ -30,6 +30,7 @@ def test_brax_env_matches_safedrive_step_for_step():
     assert brax_env.observation_size == 49 and brax_env.action_size == 2
 
 
+@pytest.mark.slow  # brax's trainer compiles for about 80 s; the adapter itself is tested above
 def test_brax_ppo_trains_a_few_iterations():
     env = SafeDriveBraxEnv(**OVERRIDES)
     progress = []
