@@ -131,10 +131,10 @@ class AutoResetBatch:
         # One vmapped reset over both key sets: one reset to compile, not two.
         both = jnp.concatenate([keys, jax.vmap(start_key)(base, first)])
         all_states, all_ts = jax.vmap(self.env.reset, in_axes=(0, None))(both, params)
-        states, next_start = (jax.tree_util.tree_map(lambda x: x[:self.num_envs], all_states),
-                              jax.tree_util.tree_map(lambda x: x[self.num_envs:], all_states))
-        ts, next_ts = (jax.tree_util.tree_map(lambda x: x[:self.num_envs], all_ts),
-                       jax.tree_util.tree_map(lambda x: x[self.num_envs:], all_ts))
+        n = self.num_envs
+        halves = lambda tree: (jax.tree_util.tree_map(lambda x: x[:n], tree),  # noqa: E731
+                               jax.tree_util.tree_map(lambda x: x[n:], tree))
+        (states, next_start), (ts, next_ts) = halves(all_states), halves(all_ts)
         zeros = jnp.zeros((self.num_envs,), jnp.int32)
         batch = BatchState(env=states, next_start=next_start, next_obs=next_ts.obs,
                            next_ready=jnp.ones((self.num_envs,), bool), episode=zeros,

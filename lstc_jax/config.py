@@ -79,8 +79,9 @@ README lists them with their ablation):
   ``1 + lambda_l + lambda_s`` (``--penalty-scale none`` restores Eq. 16).
 * ``value_target_lambda = 0.95`` and ``validation_margin = 1``, above.
 * ``lr_anneal_steps = 1e7``: every learning rate falls linearly to 0 over the paper's 1e7 steps
-  (OmniSafe's ``linear_lr_decay``, CleanRL's ``anneal_lr``; the paper gives no schedule). With constant rates (``--lr-anneal-steps 0``) the evaluation cost of LSTC
-  seed 0 at 1e7 steps was 7.10 +- 7.47 against 3.53 +- 1.57 annealed (success 0.725 both).
+  (OmniSafe's ``linear_lr_decay``, CleanRL's ``anneal_lr``; the paper gives no schedule). With
+  constant rates (``--lr-anneal-steps 0``) the evaluation cost of LSTC seed 0 at 1e7 steps was
+  7.10 +- 7.47 against 3.53 +- 1.57 annealed (success 0.725 both).
 """
 from __future__ import annotations
 
