@@ -9,7 +9,8 @@ checkpoint on the env's test (or training) maps and prints, over the episodes: h
 contacts, the longest contact run, the mean speed, the share of the cost from each source, the
 blocks where the exits and crashes happen, and how many exits come within 30 m of an accident
 object or on the left half of the road, and where the nearest car is on the vehicle-contact
-steps (ahead, behind, beside; standing or not). ``--dump`` saves the per-step arrays for a closer look.
+steps (ahead, behind, beside; standing or not). ``--dump`` saves the per-step arrays for a
+closer look.
 Only the network parameters are read from the checkpoint, so it also reads run folders of older
 formats.
 """
@@ -25,6 +26,7 @@ import numpy as np
 from flax import serialization
 
 from envs.safedrive.blocks import BLOCK_IDS
+from envs.safedrive.geometry import world_to_local
 from envs.safedrive.types import road_view
 from lstc_jax import checkpoint as ckpt
 from lstc_jax import networks as nets_lib
@@ -91,12 +93,10 @@ def rollout(networks, params, env, env_params, num_episodes: int, max_steps: int
 def nearest_car(kin, traffic):
     """The nearest traffic car's position in the ego's frame (m ahead, m to the left) and its
     speed (km/h); ``inf`` without one."""
-    rel = traffic.xy - jnp.stack([kin.x, kin.y])
-    gap = jnp.where(traffic.valid, jnp.linalg.norm(rel, axis=-1), jnp.inf)
+    ego_xy = jnp.stack([kin.x, kin.y])
+    gap = jnp.where(traffic.valid, jnp.linalg.norm(traffic.xy - ego_xy, axis=-1), jnp.inf)
     i = jnp.argmin(gap)
-    c, s = jnp.cos(kin.heading), jnp.sin(kin.heading)
-    along = rel[i, 0] * c + rel[i, 1] * s
-    across = -rel[i, 0] * s + rel[i, 1] * c
+    along, across = world_to_local(traffic.xy[i], ego_xy, kin.heading)
     found = jnp.isfinite(gap[i])
     return (jnp.where(found, along, jnp.inf), jnp.where(found, across, jnp.inf),
             jnp.where(found, traffic.speed[i] * 3.6, jnp.inf))
