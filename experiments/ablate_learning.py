@@ -44,6 +44,10 @@ VARIANTS = {
     "lambda_max_2": (["--lambda-max", "2"],
                      "an option, not a revert: both multipliers bounded by 2 (OmniSafe's CUP and "
                      "FOCOPS bound)"),
+    "lambda_s_2": (["--lambda-s-init", "2"],
+                   "an option, not a revert: lambda_s held at 2 instead of 0.5"),
+    "lambda_s_1": (["--lambda-s-init", "1"],
+                   "an option, not a revert: lambda_s held at 1 instead of 0.5"),
     "centred_validation": (["--validation-baseline", "batch_mean"],
                            "an option, not a revert: B centred over the minibatch's windows"),
     "paper": (["--alpha-s", "0.01", "--cost-limit", "1", "--dual-optimizer", "sgd",

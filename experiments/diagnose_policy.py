@@ -71,8 +71,9 @@ def rollout(networks, params, env, env_params, num_episodes: int, max_steps: int
             circle_gap = jnp.where(objects.circle_valid,
                                    jnp.linalg.norm(objects.circle_xy - ego_xy, axis=-1), jnp.inf)
             width = jnp.take_along_axis(road.road_width, seg[:, None], 1)[:, 0]
-            car_along, car_across, car_speed = jax.vmap(nearest_car)(states.ego.kin, states.traffic)
-            out = dict(running=running, block_kind=kind,
+            car_along, car_across, car_speed, car_to_target = jax.vmap(nearest_car)(
+                states.ego.kin, states.traffic, road)
+            out = dict(running=running, block_kind=kind, map_index=states.map_index,
                        object_distance=jnp.minimum(box_gap.min(-1), circle_gap.min(-1)),
                        left_half=states.ego.d < 0.5 * width,
                        lateral=states.ego.d / width,
@@ -80,7 +81,8 @@ def rollout(networks, params, env, env_params, num_episodes: int, max_steps: int
                        crash_object=info.crash_object, out_of_road=info.out_of_road,
                        arrive=info.arrive_dest, truncated=ts.truncated, speed=info.speed_kmh,
                        completion=info.route_completion, feasibility=info.feasibility,
-                       car_along=car_along, car_across=car_across, car_speed=car_speed)
+                       car_along=car_along, car_across=car_across, car_speed=car_speed,
+                       car_to_target_lane=car_to_target)
             return (states, ts.obs, running & ~ts.done), out
 
         _, out = jax.lax.scan(body, (states, ts.obs, jnp.ones(num_episodes, bool)),
@@ -90,16 +92,19 @@ def rollout(networks, params, env, env_params, num_episodes: int, max_steps: int
     return {k: np.asarray(v) for k, v in jax.jit(run)(jax.random.key(seed)).items()}
 
 
-def nearest_car(kin, traffic):
-    """The nearest traffic car's position in the ego's frame (m ahead, m to the left) and its
-    speed (km/h); ``inf`` without one."""
+def nearest_car(kin, traffic, road):
+    """The nearest traffic car's position in the ego's frame (m ahead, m to the left), its
+    speed (km/h) and how far it still is from its target lane's centre (m, 0 when it keeps its
+    lane); ``inf`` without one."""
     ego_xy = jnp.stack([kin.x, kin.y])
     gap = jnp.where(traffic.valid, jnp.linalg.norm(traffic.xy - ego_xy, axis=-1), jnp.inf)
     i = jnp.argmin(gap)
     along, across = world_to_local(traffic.xy[i], ego_xy, kin.heading)
     found = jnp.isfinite(gap[i])
+    to_target = traffic.d[i] - (traffic.target_lane[i] + 0.5) * road.lane_width[traffic.seg[i]]
     return (jnp.where(found, along, jnp.inf), jnp.where(found, across, jnp.inf),
-            jnp.where(found, traffic.speed[i] * 3.6, jnp.inf))
+            jnp.where(found, traffic.speed[i] * 3.6, jnp.inf),
+            jnp.where(found, to_target, jnp.inf))
 
 
 def longest_run(flags: np.ndarray) -> int:
@@ -145,6 +150,7 @@ def summarise(out: dict[str, np.ndarray]) -> dict[str, float]:
         "ego_standing": int(stood.sum()),
         "ego_standing_car_behind": int((stood & behind).sum()),
         "car_standing": int((out["car_speed"][vehicle_steps] < 1.0).sum()),
+        "car_changing_lane": int((np.abs(out["car_to_target_lane"][vehicle_steps]) > 0.2).sum()),
         "traffic_car_within_6m": int((np.hypot(along, across) < 6.0).sum()),
         "accident_object_within_6m": int((out["object_distance"][vehicle_steps] < 6.0).sum()),
     }

@@ -753,6 +753,45 @@ def test_a_car_the_ego_ran_into_does_not_yield_to_it():
     assert np.asarray(ts.info.crash_vehicle).any() and not np.asarray(states.traffic.pushed_by_ego).any()
 
 
+def test_a_car_changing_lanes_does_not_wait_for_objects_in_the_lane_it_leaves():
+    """A standing car 8 m short of a barrier in its lane waits for it while it keeps its lane;
+    once it has begun a change to the next lane it follows that lane's leader (none here), as
+    MetaDrive's IDM does, so it sets off and moves across instead of crawling, stuck across two
+    lanes, for as long as the barrier stands there."""
+    from envs.safedrive.road import frenet_to_world
+
+    p = params(**EMPTY)
+    state, _ = reset1(jax.random.key(5), p)
+    state = with_one_car(state, p, 15.0)
+    r = road(state, p)
+    t, o = state.traffic, state.objects
+    t = t.replace(lane_change_phase=t.lane_change_phase.at[0].set(0))  # no overtaking decision
+    seg, lane = t.seg[0], t.target_lane[0]
+    w = r.lane_width[seg]
+    other = jnp.where(lane + 1 < r.num_lanes[seg], lane + 1, lane - 1)
+    box_s = t.s[0] + 8.0
+    box_xy, box_heading = frenet_to_world(r, seg, box_s, t.d[0])
+    state = state.replace(traffic=t, objects=o.replace(
+        box_valid=o.box_valid.at[0].set(True), box_is_vehicle=o.box_is_vehicle.at[0].set(False),
+        box_seg=o.box_seg.at[0].set(seg), box_s=o.box_s.at[0].set(box_s),
+        box_d=o.box_d.at[0].set(t.d[0]), box_xy=o.box_xy.at[0].set(box_xy),
+        box_heading=o.box_heading.at[0].set(box_heading),
+        box_length=o.box_length.at[0].set(0.5), box_width=o.box_width.at[0].set(2.0)))
+    standing = jnp.zeros((OPEN_STEPS, 2))
+
+    _, (keeping, _) = rollout_open(state, standing, p)
+    assert float(keeping.traffic.speed[:, 0].max()) < 0.2
+    assert float(keeping.traffic.s[-1, 0]) < float(box_s) - 4.0
+
+    start_d = t.d[0] + 0.3 * jnp.sign(other - lane) * w
+    changing = state.replace(traffic=t.replace(target_lane=t.target_lane.at[0].set(other),
+                                               d=t.d.at[0].set(start_d)))
+    _, (moved, _) = rollout_open(changing, standing, p)
+    assert float(moved.traffic.speed[-1, 0]) > 2.0
+    target_d = (other + 0.5) * w
+    assert float(jnp.abs(moved.traffic.d[-1, 0] - target_d)) < float(jnp.abs(start_d - target_d)) - 1.0
+
+
 CONTACTS = "contacts.npz"
 
 

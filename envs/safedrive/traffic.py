@@ -29,7 +29,9 @@ there exceeds 15 m and the front gap 5 m, and creeps at 5 km/h until then. The l
 first-order approach to the target lane centre (time constant 1 s, at most 1.5 m/s and 0.25 m per
 metre driven sideways, heading at most 0.25 rad off the lane's). A car changing lanes occupies
 both lanes for the others; leftward changes start on even steps and rightward ones on odd steps,
-so two cars never merge into the same gap at once.
+so two cars never merge into the same gap at once. While it changes lanes a car follows the
+nearest obstacle in its target lane and any vehicle overlapping its body, as MetaDrive's IDM
+follows its target lane's front object: the cones of the lane it leaves no longer hold it.
 
 Junctions (``junctions=True``, maps with intersections or roundabouts): a reservation of
 junction lanes (``junction_wait``). Which lanes of a junction cross, merge or diverge is
@@ -419,7 +421,14 @@ def step_traffic(traffic: TrafficState, objects: StaticObjects, road: RoadMap, e
     usable = usable.at[:, -1].set(usable[:, -1] & ~traffic.pushed_by_ego)
     in_front = usable & (ahead > 0.0) & (ahead <= LOOK_AHEAD)
     behind = usable & (ahead <= 0.0)
-    own = _band_overlap(lateral, half_wid[None, :], lo, hi, LATERAL_MARGIN)
+    # A car's own leader, as MetaDrive's IDM finds it: the nearest obstacle in its target lane,
+    # and any vehicle overlapping its body. A car that has begun a lane change no longer waits
+    # for the static objects of the lane it is leaving: waiting for them held it at a crawl,
+    # and its lateral speed (bounded by its speed) with it, stuck across two lanes.
+    is_vehicle = (jnp.arange(n_obs) < K) | (jnp.arange(n_obs) == n_obs - 1)
+    own = (_band_overlap(lateral, half_wid[None, :], target_d - hw, target_d + hw, LATERAL_MARGIN)
+           | (_band_overlap(lateral, half_wid[None, :], traffic.d - hw, traffic.d + hw,
+                            LATERAL_MARGIN) & is_vehicle[None, :]))
     front_dist, front_speed = _nearest(jnp.where(in_front & own, ahead, jnp.inf), speed)
     # The end of a lane that stops (a merge lane) is a wall; so is a junction conflict.
     stop_dist = plan.stop - own_pos
