@@ -22,7 +22,7 @@ import json
 import sys
 from pathlib import Path
 
-from experiments.reproduce_paper import _commit, summarise_run, train_one
+from experiments.reproduce_paper import _commit, evaluate_sampled, summarise_run, train_one
 
 #: variant name -> (lstc_jax.train flags, what it reverts)
 VARIANTS = {
@@ -75,21 +75,25 @@ def main(argv=None) -> int:
         flags, _ = VARIANTS[name]
         run_dir = args.runs / f"{args.algo}-{name}-seed{args.seed}-{total}"
         train_one(args.algo, args.seed, total, run_dir, flags)
+        evaluate_sampled(run_dir)
         rows[name] = summarise_run(run_dir)
     command = "python -m experiments.ablate_learning " + " ".join(
         argv if argv is not None else sys.argv[1:])
     lines = [f"# Ablation of {args.algo}'s deviations from the paper (SafeDrive-v1)", "",
              f"`{command.strip()}` at commit `{_commit()}`; seed {args.seed}, {total:g} env steps "
-             "per run; evaluation on the unseen test maps, 10 groups x 20 episodes, mean ± std "
-             "over groups.", "",
-             "| variant | reverts | success | episode cost | episode reward | cumulative training "
-             "cost | final lambda_l | final lambda_s |", "|---|---|---|---|---|---|---|---|"]
+             "per run; evaluation on the unseen test maps, 10 groups x 20 episodes of the "
+             "deterministic policy, mean ± std over groups (*sampled*: actions sampled as in "
+             "training, means only).", "",
+             "| variant | reverts | success | episode cost | episode reward | success, sampled | "
+             "episode cost, sampled | cumulative training cost | final lambda_l | final lambda_s |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
     for name, r in rows.items():
         stats = json.loads((args.runs / f"{args.algo}-{name}-seed{args.seed}-{total}"
                             / "eval.json").read_text())["statistics"]
         pm = lambda k: f"{stats[k]['mean']:.2f} ± {stats[k]['std']:.2f}"  # noqa: E731
         lines.append(f"| {name} | {VARIANTS[name][1]} | {pm('success_rate')} | "
                      f"{pm('episode_cost')} | {pm('episode_reward')} | "
+                     f"{r['sampled_success']:.2f} | {r['sampled_episode_cost']:.2f} | "
                      f"{r['cumulative_training_cost']:,.0f} | {r['final_lambda_l']:.3f} | "
                      f"{r['final_lambda_s']:.3f} |")
     table = args.out / f"{args.tag}_{args.algo}_table.md"

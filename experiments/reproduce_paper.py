@@ -8,7 +8,9 @@ Each run is ``python -m lstc_jax.train --algo A --seed S --total-steps N`` (ever
 at its default) into ``RUNS/A-seedS``; a finished run (``eval.json`` there) is reused and an
 interrupted one resumed, so rerunning the script continues where it stopped. Every run is then
 evaluated with the paper's protocol (10 groups x 20 episodes of the deterministic policy on the
-unseen test maps). The script writes, under ``OUT`` (default ``experiments/results``):
+unseen test maps), and again with actions sampled as in training (``lstc_jax.evaluate
+--policy sample``: the paper does not say which it used). The script writes, under ``OUT``
+(default ``experiments/results``):
 
 * ``TAG_table.md``: per algorithm the mean and standard deviation over seeds of the success
   rate, episode cost and episode reward (each seed's value being its mean over the 10 groups),
@@ -67,14 +69,29 @@ def train_one(algo: str, seed: int, total_steps: int, run_dir: Path, extra: list
         raise SystemExit(f"training {run_dir} ended with status {status}")
 
 
+SAMPLED_EVAL = "eval-test-maps-sampled.json"
+
+
+def evaluate_sampled(run_dir: Path) -> None:
+    """The paper's protocol with sampled actions, once per run folder."""
+    from lstc_jax.evaluate import main as evaluate_main
+
+    if not (run_dir / SAMPLED_EVAL).is_file():
+        if evaluate_main(["--checkpoint", str(run_dir), "--policy", "sample"]) != 0:
+            raise SystemExit(f"evaluating {run_dir} with sampled actions failed")
+
+
 def summarise_run(run_dir: Path) -> dict:
     rows = _rows(run_dir)
     evaluation = json.loads((run_dir / "eval.json").read_text())["statistics"]
+    sampled = json.loads((run_dir / SAMPLED_EVAL).read_text())["statistics"]
     return {
         "run": run_dir.name,
         "success": evaluation["success_rate"]["mean"],
         "episode_cost": evaluation["episode_cost"]["mean"],
         "episode_reward": evaluation["episode_reward"]["mean"],
+        "sampled_success": sampled["success_rate"]["mean"],
+        "sampled_episode_cost": sampled["episode_cost"]["mean"],
         "cumulative_training_cost": rows[-1]["cumulative_cost"],
         "training_feasible_state_rate": float(np.mean([r["feasible_state_rate"] for r in rows])),
         "final_lambda_l": rows[-1]["lambda_l"],
@@ -95,26 +112,33 @@ def write_table(results: dict[str, list[dict]], path: Path, command: str,
                                            for a, s in seeds.items()), "",
              f"`{command}` at commit `{commit}`; {total_steps:g} env steps per run; each run "
              "evaluated on the unseen test maps, 10 groups x 20 episodes of the deterministic "
-             "policy; mean ± std over seeds (population std) of each seed's mean over groups.",
+             "policy (*sampled*: the same with actions sampled as in training); mean ± std over "
+             "seeds (population std) of each seed's mean over groups.",
              "",
-             "| algorithm | seeds | success | episode cost | episode reward | cumulative training "
-             "cost | training feasible-state rate | minutes per run | paper success | paper cost |",
-             "|---|---|---|---|---|---|---|---|---|---|"]
+             "| algorithm | seeds | success | episode cost | episode reward | success, sampled | "
+             "episode cost, sampled | cumulative training cost | training feasible-state rate | "
+             "minutes per run | paper success | paper cost |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for algo, runs in results.items():
         paper = PAPER.get(algo, ("-", "-"))
         lines.append(
             f"| {algo} | {len(runs)} | {_mean_std([r['success'] for r in runs])} "
             f"| {_mean_std([r['episode_cost'] for r in runs])} "
             f"| {_mean_std([r['episode_reward'] for r in runs])} "
+            f"| {_mean_std([r['sampled_success'] for r in runs])} "
+            f"| {_mean_std([r['sampled_episode_cost'] for r in runs])} "
             f"| {np.mean([r['cumulative_training_cost'] for r in runs]):,.0f} "
             f"| {np.mean([r['training_feasible_state_rate'] for r in runs]):.3f} "
             f"| {np.mean([r['train_minutes'] for r in runs]):.1f} | {paper[0]} | {paper[1]} |")
-    lines += ["", "| run | success | episode cost | episode reward | cumulative training cost | "
-              "final lambda_l | final lambda_s | minutes |", "|---|---|---|---|---|---|---|---|"]
+    lines += ["", "| run | success | episode cost | episode reward | success, sampled | "
+              "episode cost, sampled | cumulative training cost | final lambda_l | "
+              "final lambda_s | minutes |", "|---|---|---|---|---|---|---|---|---|---|"]
     for runs in results.values():
         for r in runs:
             lines.append(f"| {r['run']} | {r['success']:.3f} | {r['episode_cost']:.2f} "
-                         f"| {r['episode_reward']:.1f} | {r['cumulative_training_cost']:,.0f} "
+                         f"| {r['episode_reward']:.1f} | {r['sampled_success']:.3f} "
+                         f"| {r['sampled_episode_cost']:.2f} "
+                         f"| {r['cumulative_training_cost']:,.0f} "
                          f"| {r['final_lambda_l']:.3f} | {r['final_lambda_s']:.3f} "
                          f"| {r['train_minutes']:.1f} |")
     path.write_text("\n".join(lines) + "\n")
@@ -150,6 +174,7 @@ def main(argv=None) -> int:
         for seed in seeds_of[algo]:
             run_dir = args.runs / f"{algo}-seed{seed}"
             train_one(algo, seed, total_steps, run_dir, extra)
+            evaluate_sampled(run_dir)
             results.setdefault(algo, []).append(summarise_run(run_dir))
     command = "python -m experiments.reproduce_paper " + " ".join(argv if argv is not None
                                                                   else sys.argv[1:])
