@@ -10,7 +10,6 @@ the mean speed of moving cars and the lane changes begun per 100 m driven (all c
 from __future__ import annotations
 
 import argparse
-import subprocess
 import sys
 from pathlib import Path
 
@@ -22,6 +21,7 @@ import envs
 from envs.safedrive import traffic as tr
 from envs.safedrive.geometry import boxes_overlap
 from envs.safedrive.road import world_to_frenet
+from experiments.reproduce_paper import _commit
 
 FAR_AWAY = jnp.array([1.0e5, 1.0e5])
 STILL_SPEED = 0.1  # m/s
@@ -75,14 +75,6 @@ def statistics(start_valid, final, road, out, still_steps: int, dt: float) -> di
             "overlapping_pair_steps": int(overlaps.sum()), "stopped_for_good": int(still.sum()),
             "stopped_mid_lane_change": int((still & changing).sum()),
             "moving_share": float((speed[valid] > 1.0).mean()) if valid.any() else 0.0}
-
-
-def _commit() -> str:
-    try:
-        return subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
-                              text=True, check=True).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
 
 
 def main(argv=None) -> int:
