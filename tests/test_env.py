@@ -705,9 +705,9 @@ def test_full_throttle_straight_into_a_placed_obstacle(what):
             assert states.objects.box_valid[:, 0].all()
 
 
-def with_one_car(state, p, ds, speed=0.0, pushed=False):
-    """``state`` with one traffic car driving in the ego's lane, ``ds`` metres along the road
-    from the ego's centre, at ``speed`` (m/s)."""
+def with_one_car(state, p, ds, speed=0.0, pushed=False, slot=0):
+    """``state`` with one traffic car (in traffic slot ``slot``) driving in the ego's lane,
+    ``ds`` metres along the road from the ego's centre, at ``speed`` (m/s)."""
     from envs.safedrive.road import frenet_to_world
 
     r = road(state, p)
@@ -716,11 +716,12 @@ def with_one_car(state, p, ds, speed=0.0, pushed=False):
     s, d = state.ego.s + ds, (lane + 0.5) * lane_width
     xy, heading = frenet_to_world(r, seg, s, d)
     t = state.traffic
-    t = t.replace(seg=t.seg.at[0].set(seg), s=t.s.at[0].set(s), d=t.d.at[0].set(d),
-                  target_lane=t.target_lane.at[0].set(lane), speed=t.speed.at[0].set(speed),
-                  heading=t.heading.at[0].set(heading), xy=t.xy.at[0].set(xy),
-                  valid=t.valid.at[0].set(True), active=t.active.at[0].set(True),
-                  pushed_by_ego=t.pushed_by_ego.at[0].set(pushed))
+    i = slot
+    t = t.replace(seg=t.seg.at[i].set(seg), s=t.s.at[i].set(s), d=t.d.at[i].set(d),
+                  target_lane=t.target_lane.at[i].set(lane), speed=t.speed.at[i].set(speed),
+                  heading=t.heading.at[i].set(heading), xy=t.xy.at[i].set(xy),
+                  valid=t.valid.at[i].set(True), active=t.active.at[i].set(True),
+                  pushed_by_ego=t.pushed_by_ego.at[i].set(pushed))
     return state.replace(traffic=t)
 
 
@@ -751,6 +752,24 @@ def test_a_car_the_ego_ran_into_does_not_yield_to_it():
     behind_state = with_one_car(state, p, -5.5, speed=8.0)
     _, (states, ts) = rollout_open(behind_state, jnp.zeros((OPEN_STEPS, 2)), p)
     assert np.asarray(ts.info.crash_vehicle).any() and not np.asarray(states.traffic.pushed_by_ego).any()
+
+
+@pytest.mark.parametrize("speed_kmh, overtakes", [(30.0, False), (15.0, True)])
+def test_a_car_overtakes_only_off_the_normal_speed(speed_kmh, overtakes):
+    """A car 15 m behind a leader of its own speed, the next lane empty, its decision due: at
+    the normal 30 km/h it keeps its lane (MetaDrive's IDM overtakes only when the car and its
+    leader are more than 3 km/h off it); at 15 km/h it moves over."""
+    p = params(**EMPTY)
+    state, _ = reset1(jax.random.key(5), p)
+    speed = speed_kmh / 3.6
+    state = with_one_car(with_one_car(state, p, 30.0, speed, slot=0), p, 45.0, speed, slot=1)
+    t = state.traffic
+    state = state.replace(traffic=t.replace(lane_change_phase=t.lane_change_phase.at[0].set(50)))
+    lane_before = int(state.traffic.target_lane[0])
+    for _ in range(2):  # leftward changes start on even steps, rightward on odd ones
+        state, _ = step1(state, jnp.zeros(2), p)
+    assert (int(state.traffic.target_lane[0]) != lane_before) == overtakes
+    assert int(state.traffic.target_lane[1]) == lane_before  # the leader has nobody ahead
 
 
 def test_a_car_changing_lanes_does_not_wait_for_objects_in_the_lane_it_leaves():

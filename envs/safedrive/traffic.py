@@ -21,8 +21,9 @@ the map where its lane has no successor segment at all. Obstacles are found alon
 the segment behind, for rear gaps), at their lane-metre distance along the car's lane.
 
 Lane changes (on roads with broken lane lines only): every 50 steps a car whose leader is in the
-way may move to an adjacent lane whose leader is more than 10 km/h faster (100 km/h when the lane
-is empty ahead) and whose front and rear gaps both exceed 15 m, the left lane first. A car whose
+way, the car and its leader both more than 3 km/h off ``traffic_speed_kmh``, may move to an
+adjacent lane whose leader is more than 10 km/h faster (100 km/h when the lane is empty ahead)
+and whose front and rear gaps both exceed 15 m, the left lane first. A car whose
 lane stops at the end of its segment (an in-ramp's acceleration lane) must merge into the
 neighbouring lane that continues (MetaDrive's forced lane change): it moves when the rear gap
 there exceeds 15 m and the front gap 5 m, and creeps at 5 km/h until then. The lateral move is a
@@ -70,6 +71,10 @@ MAX_SPEED_KMH = 100.0
 CREEP_SPEED_KMH = 5.0
 LANE_CHANGE_FREQ = 50
 LANE_CHANGE_SPEED_GAIN_KMH = 10.0
+#: MetaDrive overtakes only when the car and its leader both drive more than this off the normal
+#: speed (``abs(v - NORMAL_SPEED) > 3`` in ``IDMPolicy.lane_change_policy``): a car cruising
+#: behind a leader at the normal speed keeps its lane.
+OVERTAKE_SPEED_DEVIATION_KMH = 3.0
 SAFE_LANE_CHANGE_DISTANCE = 15.0
 FORCED_MERGE_FRONT_GAP = 5.0
 LATERAL_TIME_CONSTANT = 1.0
@@ -476,7 +481,9 @@ def step_traffic(traffic: TrafficState, objects: StaticObjects, road: RoadMap, e
 
     # Overtaking: every 50 steps, towards a faster lane with room.
     wants = (may_change_here & ~near_junction & (phase >= LANE_CHANGE_FREQ)
-             & jnp.isfinite(front_dist) & ~wall)
+             & jnp.isfinite(front_dist) & ~wall
+             & (jnp.abs(speed_kmh - target_kmh) > OVERTAKE_SPEED_DEVIATION_KMH)
+             & (jnp.abs(front_speed * 3.6 - target_kmh) > OVERTAKE_SPEED_DEVIATION_KMH))
 
     def overtake(ok, dist, spd, rear):
         spd_kmh = jnp.where(jnp.isfinite(dist), spd * 3.6, MAX_SPEED_KMH)
