@@ -331,6 +331,7 @@ def _controller_arrivals(env, seeds: range) -> np.ndarray:
     return np.asarray(jax.jit(jax.vmap(single))(jnp.arange(len(seeds))))
 
 
+@pytest.mark.slow  # 56 s; the scenario tests below drive the controller on each block family
 def test_scripted_controller_reaches_the_destination_on_random_full_maps():
     arrived = _controller_arrivals(FULL, range(0, 200))
     assert arrived.mean() >= 0.95, np.flatnonzero(~arrived)

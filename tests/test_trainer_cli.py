@@ -146,8 +146,12 @@ def test_non_finite_loss_stops_and_keeps_the_last_good_checkpoint(tmp_path, caps
 def test_ctrl_c_saves_a_checkpoint_that_resumes_exactly(tmp_path):
     out = tmp_path / "interrupted"
     env = {**os.environ, "PYTHONPATH": str(REPO)}
+    # A shell without job control starts background jobs with SIGINT ignored, and a child
+    # inherits that (Python then installs no KeyboardInterrupt handler): the child installs it.
+    child = ("import runpy, signal, sys; signal.signal(signal.SIGINT, signal.default_int_handler); "
+             "sys.argv[0] = 'lstc_jax.train'; runpy.run_module('lstc_jax.train', run_name='__main__')")
     process = subprocess.Popen(
-        [sys.executable, "-m", "lstc_jax.train", *SMALL, "--total-steps", str(10**7),
+        [sys.executable, "-c", child, *SMALL, "--total-steps", str(10**7),
          "--checkpoint-every", "1000000", "--out", str(out)],
         cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.time() + 240
