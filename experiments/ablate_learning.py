@@ -44,7 +44,8 @@ VARIANTS = {
     "lambda_max_2": (["--lambda-max", "2"],
                      "an option, not a revert: both multipliers bounded by 2 (OmniSafe's CUP and "
                      "FOCOPS bound)"),
-    "cost_limit_1_5": (["--cost-limit", "1.5"], "an option, not a revert: b = 1.5 instead of 3"),
+    "cost_limit_1_5": (["--cost-limit", "1.5"], "b = 1.5 (today's default)"),
+    "cost_limit_3": (["--cost-limit", "3"], "the last release's b = 3"),
     "lambda_s_2": (["--lambda-s-init", "2"],
                    "an option, not a revert: lambda_s held at 2 instead of 0.5"),
     "lambda_s_1": (["--lambda-s-init", "1"],

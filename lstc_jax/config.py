@@ -40,11 +40,12 @@ Where the paper is silent, and what we chose (and why):
 * Separate networks (no shared torso), orthogonal init (sqrt 2 hidden, 0.01 policy output,
   1.0 value outputs) as CleanRL. The validation net B_phi is the same 2x64 tanh MLP over the
   flattened window of n+1 observations.
-* ``cost_limit = 3.0`` (b, in cost units per episode): the paper gives none. OmniSafe's
+* ``cost_limit = 1.5`` (b, in cost units per episode): the paper gives none. OmniSafe's
   SafeMetaDrive config uses 0, which makes lambda_l grow for as long as any cost occurs. b = 1
-  (the last release's choice) is the cost of a single road exit, so leaving the road meets it
-  exactly; b = 3 leaves room for a driving policy (one cone passed costs 4-17 steps). In the
-  README's 1e7-step runs the constraint stayed violated at b = 3 too (see its known limits).
+  is the cost of a single road exit, so leaving the road meets it exactly. The last release's
+  b = 3 left room for a driving policy (one cone passed costs 4-17 steps) but let the test cost
+  settle near 4; at 1e7 steps, seed 0, b = 1.5 gave a higher success and a lower test and
+  training cost than b = 3 (README, *Options measured*).
 * J_c is the mean cost of the last ``cost_window_episodes = 100`` finished episodes (OmniSafe's
   window). Before any episode has finished, J_c is taken to equal b, so the long-term dual step
   is a no-op instead of a NaN (the OmniSafe bug in ``safe-rl.md`` section 4).
@@ -214,7 +215,7 @@ class Hyperparams:
     lambda_l_init: Any = 0.1
     alpha_s: Any = 0.0
     alpha_l: Any = 0.025
-    cost_limit: Any = 3.0
+    cost_limit: Any = 1.5
     validation_margin: Any = 1.0
     pid_kp: Any = 0.1
     pid_kd: Any = 0.01

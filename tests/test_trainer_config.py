@@ -55,9 +55,9 @@ def test_defaults_are_valid_and_the_papers():
             hparams.alpha_l) == (3e-4, 0.99, 0.5, 0.1, 0.025)
     assert RunConfig().total_steps == 10_000_000 and RunConfig().env == "SafeDrive-v1"
     # The documented deviations (each a flag back to the paper): lambda_s held (Table II: alpha_s
-    # 0.01), b = 3, lambda-return targets, hinge margin 1, Adam dual steps, 1 + lambda scale.
+    # 0.01), b = 1.5, lambda-return targets, hinge margin 1, Adam dual steps, 1 + lambda scale.
     assert (hparams.alpha_s, hparams.cost_limit, hparams.value_target_lambda,
-            hparams.validation_margin) == (0.0, 3.0, 0.95, 1.0)
+            hparams.validation_margin) == (0.0, 1.5, 0.95, 1.0)
     assert (static.dual_optimizer, static.penalty_scale) == ("adam", "one_plus_lambda")
 
 
