@@ -22,7 +22,7 @@ import json
 import sys
 from pathlib import Path
 
-from experiments.reproduce_paper import _commit, evaluate_sampled, summarise_run, train_one
+from experiments.reproduce_paper import _commit, evaluate_extra_policies, summarise_run, train_one
 
 #: variant name -> (lstc_jax.train flags, what it reverts)
 VARIANTS = {
@@ -77,7 +77,7 @@ def main(argv=None) -> int:
         flags, _ = VARIANTS[name]
         run_dir = args.runs / f"{args.algo}-{name}-seed{args.seed}-{total}"
         train_one(args.algo, args.seed, total, run_dir, flags)
-        evaluate_sampled(run_dir)
+        evaluate_extra_policies(run_dir)
         rows[name] = summarise_run(run_dir)
     command = "python -m experiments.ablate_learning " + " ".join(
         argv if argv is not None else sys.argv[1:])

@@ -1,11 +1,11 @@
 """Where a trained policy's episodes end and where its cost comes from.
 
     python -m experiments.diagnose_policy --checkpoint runs/ppo-seed0 [--episodes 200] [--maps test]
-        [--policy mean|sample] [--dump steps.npz]
+        [--policy mean|expected|sample] [--dump steps.npz]
 
-Runs the deterministic policy (``--policy sample``: sampled actions) of a run folder's
-checkpoint on the env's test (or training) maps and prints, over the episodes: how they end
-(arrival, out of road, time limit), crash steps per episode split into vehicle and object
+Runs the deterministic policy (``--policy expected``: the mean executed action; ``sample``:
+sampled actions) of a run folder's checkpoint on the env's test (or training) maps and prints,
+over the episodes: how they end (arrival, out of road, time limit), crash steps per episode split into vehicle and object
 contacts, the longest contact run, the mean speed, the share of the cost from each source, the
 blocks where the exits and crashes happen, and how many exits come within 30 m of an accident
 object or on the left half of the road, and where the nearest car is on the vehicle-contact
@@ -43,7 +43,7 @@ def load_params(directory: Path, networks, env):
 
 
 def rollout(networks, params, env, env_params, num_episodes: int, max_steps: int, seed: int,
-            sample: bool = False):
+            policy: str = "mean"):
     """Per-step flags of ``num_episodes`` deterministic episodes: dict of (T, N) numpy arrays."""
 
     def run(key):
@@ -53,11 +53,8 @@ def rollout(networks, params, env, env_params, num_episodes: int, max_steps: int
 
         def body(carry, t):
             states, obs, running = carry
-            if sample:
-                _, action, _ = nets_lib.sample_action(networks, params, obs,
-                                                      jax.random.fold_in(action_key, t))
-            else:
-                action = nets_lib.deterministic_action(networks, params, obs)
+            action = nets_lib.policy_action(networks, params, obs, policy,
+                                            jax.random.fold_in(action_key, t))
             states, ts = jax.vmap(env.step, in_axes=(0, 0, None))(states, action, env_params)
             info = ts.info
             road = jax.vmap(road_view, in_axes=(None, 0))(env_params.maps, states.map_index)
@@ -188,8 +185,9 @@ def main(argv=None) -> int:
     parser.add_argument("--maps", choices=("test", "train"), default="test")
     parser.add_argument("--env", help="env id (default: the run's)")
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--policy", choices=("mean", "sample"), default="mean",
-                        help="the mean action (as the evaluation) or actions sampled as in training")
+    parser.add_argument("--policy", choices=nets_lib.EVAL_POLICIES, default="mean",
+                        help="the clipped mean action (as the evaluation), the mean executed "
+                             "action, or actions sampled as in training")
     parser.add_argument("--dump", type=Path, help="also save the per-step arrays (npz) here")
     args = parser.parse_args(argv)
     static, _, run = read_config(args.checkpoint, any_format=True)
@@ -198,7 +196,7 @@ def main(argv=None) -> int:
     params = load_params(args.checkpoint, networks, spec.env)
     env_params = spec.test_params if args.maps == "test" else spec.train_params
     out = rollout(networks, params, spec.env, env_params, args.episodes, args.max_steps, args.seed,
-                  sample=args.policy == "sample")
+                  policy=args.policy)
     if args.dump is not None:
         np.savez_compressed(args.dump, **out)
     print(json.dumps({"checkpoint": str(args.checkpoint), "env": spec.name, "maps": args.maps,

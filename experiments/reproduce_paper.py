@@ -69,29 +69,42 @@ def train_one(algo: str, seed: int, total_steps: int, run_dir: Path, extra: list
         raise SystemExit(f"training {run_dir} ended with status {status}")
 
 
-SAMPLED_EVAL = "eval-test-maps-sampled.json"
+#: the evaluations beside the headline (the mean action): policy -> key prefix in the summaries.
+#: ``expected`` (the mean executed action) is left out: on the three lstc seeds of the last
+#: release it moved cost and success by less than the groups' noise.
+EXTRA_POLICIES = {"sample": "sampled"}
 
 
-def evaluate_sampled(run_dir: Path) -> None:
-    """The paper's protocol with sampled actions, once per run folder."""
+def _eval_file(run_dir: Path, policy: str) -> Path:
+    from lstc_jax.evaluate import eval_file_stem
+
+    return run_dir / (eval_file_stem("test maps", policy) + ".json")
+
+
+def evaluate_extra_policies(run_dir: Path) -> None:
+    """The paper's protocol with each of ``EXTRA_POLICIES``, once per run folder."""
     from lstc_jax.evaluate import main as evaluate_main
 
-    if not (run_dir / SAMPLED_EVAL).is_file():
-        if evaluate_main(["--checkpoint", str(run_dir), "--policy", "sample"]) != 0:
-            raise SystemExit(f"evaluating {run_dir} with sampled actions failed")
+    for policy in EXTRA_POLICIES:
+        if not _eval_file(run_dir, policy).is_file():
+            if evaluate_main(["--checkpoint", str(run_dir), "--policy", policy]) != 0:
+                raise SystemExit(f"evaluating {run_dir} with the {policy} policy failed")
 
 
 def summarise_run(run_dir: Path) -> dict:
     rows = _rows(run_dir)
     evaluation = json.loads((run_dir / "eval.json").read_text())["statistics"]
-    sampled = json.loads((run_dir / SAMPLED_EVAL).read_text())["statistics"]
-    return {
+    summary = {
         "run": run_dir.name,
         "success": evaluation["success_rate"]["mean"],
         "episode_cost": evaluation["episode_cost"]["mean"],
         "episode_reward": evaluation["episode_reward"]["mean"],
-        "sampled_success": sampled["success_rate"]["mean"],
-        "sampled_episode_cost": sampled["episode_cost"]["mean"],
+    }
+    for policy, prefix in EXTRA_POLICIES.items():
+        stats = json.loads(_eval_file(run_dir, policy).read_text())["statistics"]
+        summary[f"{prefix}_success"] = stats["success_rate"]["mean"]
+        summary[f"{prefix}_episode_cost"] = stats["episode_cost"]["mean"]
+    return summary | {
         "cumulative_training_cost": rows[-1]["cumulative_cost"],
         "training_feasible_state_rate": float(np.mean([r["feasible_state_rate"] for r in rows])),
         "final_lambda_l": rows[-1]["lambda_l"],
@@ -106,8 +119,13 @@ def _mean_std(values) -> str:
     return f"{values.mean():.2f} ± {values.std():.2f}"
 
 
+def _extra_headers() -> str:
+    return "".join(f"success, {p} | episode cost, {p} | " for p in EXTRA_POLICIES.values())
+
+
 def write_table(results: dict[str, list[dict]], path: Path, command: str,
                 seeds: dict[str, list[int]], total_steps, commit: str) -> None:
+    extra = [f"{p}_{k}" for p in EXTRA_POLICIES.values() for k in ("success", "episode_cost")]
     lines = ["# SafeDrive-v1: " + "; ".join(f"{a} seeds {' '.join(map(str, s))}"
                                            for a, s in seeds.items()), "",
              f"`{command}` at commit `{commit}`; {total_steps:g} env steps per run; each run "
@@ -115,30 +133,28 @@ def write_table(results: dict[str, list[dict]], path: Path, command: str,
              "policy (*sampled*: the same with actions sampled as in training); mean ± std over "
              "seeds (population std) of each seed's mean over groups.",
              "",
-             "| algorithm | seeds | success | episode cost | episode reward | success, sampled | "
-             "episode cost, sampled | cumulative training cost | training feasible-state rate | "
-             "minutes per run | paper success | paper cost |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             "| algorithm | seeds | success | episode cost | episode reward | " + _extra_headers()
+             + "cumulative training cost | training feasible-state rate | minutes per run | "
+             "paper success | paper cost |",
+             "|---|---|---|---|---|" + "---|" * len(extra) + "---|---|---|---|---|"]
     for algo, runs in results.items():
         paper = PAPER.get(algo, ("-", "-"))
+        cells = [_mean_std([r[k] for r in runs])
+                 for k in ("success", "episode_cost", "episode_reward", *extra)]
         lines.append(
-            f"| {algo} | {len(runs)} | {_mean_std([r['success'] for r in runs])} "
-            f"| {_mean_std([r['episode_cost'] for r in runs])} "
-            f"| {_mean_std([r['episode_reward'] for r in runs])} "
-            f"| {_mean_std([r['sampled_success'] for r in runs])} "
-            f"| {_mean_std([r['sampled_episode_cost'] for r in runs])} "
-            f"| {np.mean([r['cumulative_training_cost'] for r in runs]):,.0f} "
+            f"| {algo} | {len(runs)} | " + " | ".join(cells)
+            + f" | {np.mean([r['cumulative_training_cost'] for r in runs]):,.0f} "
             f"| {np.mean([r['training_feasible_state_rate'] for r in runs]):.3f} "
             f"| {np.mean([r['train_minutes'] for r in runs]):.1f} | {paper[0]} | {paper[1]} |")
-    lines += ["", "| run | success | episode cost | episode reward | success, sampled | "
-              "episode cost, sampled | cumulative training cost | final lambda_l | "
-              "final lambda_s | minutes |", "|---|---|---|---|---|---|---|---|---|---|"]
+    lines += ["", "| run | success | episode cost | episode reward | " + _extra_headers()
+              + "cumulative training cost | final lambda_l | final lambda_s | minutes |",
+              "|---|---|---|---|" + "---|" * len(extra) + "---|---|---|---|"]
     for runs in results.values():
         for r in runs:
+            cells = [f"{r[k]:.3f}" if k.endswith("success") else f"{r[k]:.2f}" for k in extra]
             lines.append(f"| {r['run']} | {r['success']:.3f} | {r['episode_cost']:.2f} "
-                         f"| {r['episode_reward']:.1f} | {r['sampled_success']:.3f} "
-                         f"| {r['sampled_episode_cost']:.2f} "
-                         f"| {r['cumulative_training_cost']:,.0f} "
+                         f"| {r['episode_reward']:.1f} | " + " | ".join(cells)
+                         + f" | {r['cumulative_training_cost']:,.0f} "
                          f"| {r['final_lambda_l']:.3f} | {r['final_lambda_s']:.3f} "
                          f"| {r['train_minutes']:.1f} |")
     path.write_text("\n".join(lines) + "\n")
@@ -174,7 +190,7 @@ def main(argv=None) -> int:
         for seed in seeds_of[algo]:
             run_dir = args.runs / f"{algo}-seed{seed}"
             train_one(algo, seed, total_steps, run_dir, extra)
-            evaluate_sampled(run_dir)
+            evaluate_extra_policies(run_dir)
             results.setdefault(algo, []).append(summarise_run(run_dir))
     command = "python -m experiments.reproduce_paper " + " ".join(argv if argv is not None
                                                                   else sys.argv[1:])

@@ -1,11 +1,12 @@
 """``python -m lstc_jax.evaluate --checkpoint DIR``: evaluate a trained policy as the paper does.
 
 Loads the run folder's ``config.json`` and ``checkpoint.msgpack``, runs ``--groups`` groups of
-``--episodes`` episodes with the deterministic policy (``--policy sample``: actions sampled as
-in training; the paper does not say which) (paper section V-C: 10 groups of 20) on the
+``--episodes`` episodes with the deterministic policy (``--policy expected``: the mean of the
+clipped action that training executes; ``--policy sample``: actions sampled as in training; the
+paper does not say which) (paper section V-C: 10 groups of 20) on the
 unseen test maps (default), the training maps, or the maps of a seed range, prints success rate,
 episode cost and episode reward (mean and std over groups) and writes them as Markdown
-(``eval-<maps>.md``, plus ``.json``) into ``--out`` (default: the run folder).
+(``eval-<maps>[-expected|-sampled].md``, plus ``.json``) into ``--out`` (default: the run folder).
 
 Options: ``--gif PATH`` renders one episode (ego view), ``--plot PATH`` draws the trajectories of
 ``--plot-episodes`` episodes on one map with their crashes (the paper's trajectory figure), and
@@ -26,6 +27,12 @@ import jax
 
 from lstc_jax import checkpoint as ckpt
 from lstc_jax.evaluation import EVAL_POLICIES, METRICS, group_statistics
+
+
+def eval_file_stem(maps_name: str, policy: str) -> str:
+    """Name stem of the table files an evaluation writes, e.g. ``eval-test-maps-sampled``."""
+    suffix = {"mean": "", "expected": "-expected", "sample": "-sampled"}[policy]
+    return "eval-" + maps_name.replace(" ", "-") + suffix
 
 
 def _seed_range(text: str) -> range:
@@ -64,7 +71,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--max-steps", type=_positive, default=1000, help="steps before an episode is cut")
     p.add_argument("--seed", type=int, default=0, help="PRNG seed of the evaluation episodes")
     p.add_argument("--policy", choices=EVAL_POLICIES, default="mean",
-                   help="act with the policy's mean action (default) or sample as in training")
+                   help="act with the policy's clipped mean action (default), the mean of the "
+                        "clipped action that training executes (expected), or sample as in "
+                        "training")
     p.add_argument("--out", type=Path, help="folder for the Markdown/JSON table (default: DIR)")
     p.add_argument("--gif", type=Path, help="render one episode to this GIF")
     p.add_argument("--plot", type=Path, help="trajectory figure (PNG) of episodes on one map")
@@ -127,17 +136,19 @@ def main(argv: Sequence[str] | None = None) -> int:
     title = f"{static.algo} on {spec.name}, {maps_name}, {args.policy} policy"
     table = markdown_table(stats, title, args.groups, args.episodes)
     print(table)
-    stem = "eval-" + maps_name.replace(" ", "-") + ("-sampled" if args.policy == "sample" else "")
+    stem = eval_file_stem(maps_name, args.policy)
     (out / f"{stem}.md").write_text(table)
     (out / f"{stem}.json").write_text(json.dumps({"title": title, "statistics": stats}, indent=2))
     print(f"wrote {out / (stem + '.md')}")
 
     networks = trainer.networks
 
-    def policy(_state, obs):
-        from lstc_jax.networks import deterministic_action
+    shown_policy = "mean" if args.policy == "sample" else args.policy  # the viewer has no key
 
-        return deterministic_action(networks, state.params, obs[None])[0]
+    def policy(_state, obs):
+        from lstc_jax.networks import policy_action
+
+        return policy_action(networks, state.params, obs[None], shown_policy)[0]
 
     if args.gif is not None or args.plot is not None:
         from envs.safedrive import viewer

@@ -2,8 +2,9 @@
 
 ``groups x episodes_per_group`` episodes run side by side, one per env, each from its own reset
 (SafeDrive's reset draws a map from the bank in its params, so passing ``test_params`` evaluates on
-the unseen maps), with the mean action of the policy (``policy="mean"``, the default) or actions
-sampled from it as in training (``policy="sample"``; the paper does not say which). An episode
+the unseen maps), with the mean action of the policy, clipped (``policy="mean"``, the default), the
+mean of the clipped action that training executes (``policy="expected"``), or actions sampled from
+it as in training (``policy="sample"``; the paper does not say which). An episode
 still running after ``max_steps`` steps is cut there. Per group the success rate, mean episode
 cost and mean episode reward are computed; the table reports their mean and standard deviation
 over the groups (population std, ddof = 0).
@@ -20,7 +21,7 @@ from flax import struct
 from lstc_jax import networks as nets_lib
 from lstc_jax.rollout import info_field
 
-EVAL_POLICIES = ("mean", "sample")
+EVAL_POLICIES = nets_lib.EVAL_POLICIES
 METRICS = (("success_rate", "success rate"), ("episode_cost", "episode cost"),
            ("episode_reward", "episode reward"), ("episode_length", "episode length"))
 
@@ -55,11 +56,8 @@ def make_evaluator(networks: nets_lib.Networks, env: Any, num_episodes: int, max
 
         def one_step(carry):
             t, state, obs, running, reward, cost, length, success = carry
-            if policy == "sample":
-                _, action, _ = nets_lib.sample_action(networks, params, obs,
-                                                      jax.random.fold_in(action_key, t))
-            else:
-                action = nets_lib.deterministic_action(networks, params, obs)
+            action = nets_lib.policy_action(networks, params, obs, policy,
+                                            jax.random.fold_in(action_key, t))
             state, ts = jax.vmap(env.step, in_axes=(0, 0, None))(state, action, env_params)
             reward = reward + jnp.where(running, ts.reward, 0.0)
             cost = cost + jnp.where(running, ts.cost, 0.0)

@@ -141,3 +141,48 @@ def deterministic_action(networks: Networks, params: NetworkParams, obs: jax.Arr
     """The mean action, clipped to [-1, 1]: obs (B, D) -> (B, A)."""
     mean, _ = networks.policy(params, obs)
     return jnp.clip(mean, -1.0, 1.0)
+
+
+def expected_clipped_gaussian(mean: jax.Array, log_std: jax.Array) -> jax.Array:
+    """E[clip(a, -1, 1)] for a ~ N(mean, exp(log_std)^2), elementwise (closed form).
+
+    With z_lo = (-1 - mean) / std and z_hi = (1 - mean) / std, the clipped variable is -1 with
+    probability Phi(z_lo), 1 with probability 1 - Phi(z_hi), and the Gaussian in between, whose
+    part contributes mean (Phi(z_hi) - Phi(z_lo)) + std (phi(z_lo) - phi(z_hi)).
+    """
+    std = jnp.exp(log_std)
+    z_lo, z_hi = (-1.0 - mean) / std, (1.0 - mean) / std
+    cdf_lo, cdf_hi = jax.scipy.stats.norm.cdf(z_lo), jax.scipy.stats.norm.cdf(z_hi)
+    inside = mean * (cdf_hi - cdf_lo) + std * (jax.scipy.stats.norm.pdf(z_lo)
+                                               - jax.scipy.stats.norm.pdf(z_hi))
+    return jnp.clip(-cdf_lo + (1.0 - cdf_hi) + inside, -1.0, 1.0)
+
+
+def expected_action(networks: Networks, params: NetworkParams, obs: jax.Array) -> jax.Array:
+    """The mean of the action the env receives in training, E[clip(a, -1, 1)]: (B, D) -> (B, A).
+
+    Training samples a from the Gaussian and the env gets clip(a, -1, 1); where the mean lies
+    within a few stds of a bound, clip(mean) acts harder than any sampled action does on average
+    (a throttle mean of 0.9 with std 0.25 is executed as 0.84 on average).
+    """
+    mean, log_std = networks.policy(params, obs)
+    return expected_clipped_gaussian(mean, jnp.broadcast_to(log_std, mean.shape))
+
+
+#: evaluation policies: the clipped mean action, the mean executed action, or sampled actions
+EVAL_POLICIES = ("mean", "expected", "sample")
+
+
+def policy_action(networks: Networks, params: NetworkParams, obs: jax.Array, policy: str,
+                  key: jax.Array | None = None) -> jax.Array:
+    """The env action of an evaluation policy (one of ``EVAL_POLICIES``): obs (B, D) -> (B, A).
+
+    ``policy`` is static (Python); ``key`` is needed only for ``"sample"``.
+    """
+    if policy == "mean":
+        return deterministic_action(networks, params, obs)
+    if policy == "expected":
+        return expected_action(networks, params, obs)
+    if policy == "sample":
+        return sample_action(networks, params, obs, key)[1]
+    raise ValueError(f"eval policy must be one of {', '.join(EVAL_POLICIES)}, got {policy!r}")

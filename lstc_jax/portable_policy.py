@@ -4,7 +4,8 @@ The file holds the weights of the policy-mean MLP (tanh hidden layers, linear ou
 Gaussian log standard deviation (kept for reference; ``act`` is deterministic), and a JSON header
 with the architecture and what the observation must be: no pickle anywhere (it loads with
 ``allow_pickle=False``). The policy needs no observation normalisation (SafeDrive observations
-already lie in [0, 1]); the action is the mean, clipped to [-1, 1], as in evaluation.
+already lie in [0, 1]); the action is the mean, clipped to [-1, 1], as in evaluation, or with
+``act(obs, policy="expected")`` the mean of the clipped Gaussian action that training executed.
 
 Any simulator that produces the same 49-d observation can be driven with it, MetaDrive's
 ``SafeMetaDriveEnv`` with a 30-laser lidar among them::
@@ -18,6 +19,7 @@ This module imports only numpy and the standard library.
 from __future__ import annotations
 
 import json
+import math
 import os
 from pathlib import Path
 from typing import Any, Mapping
@@ -94,8 +96,15 @@ class NumpyPolicy:
                              f"{header['action_size']}")
         return cls(layers, log_std, header)
 
-    def act(self, obs) -> np.ndarray:
-        """obs (D,) or (B, D) -> action (A,) or (B, A) in [-1, 1] (float32)."""
+    def act(self, obs, policy: str = "mean") -> np.ndarray:
+        """obs (D,) or (B, D) -> action (A,) or (B, A) in [-1, 1] (float32).
+
+        ``policy="mean"``: the mean action, clipped; ``"expected"``: E[clip(a, -1, 1)] under the
+        Gaussian, the mean of the action the env received in training (``lstc_jax.evaluate
+        --policy expected``).
+        """
+        if policy not in ("mean", "expected"):
+            raise ValueError(f"policy must be 'mean' or 'expected', got {policy!r}")
         x = np.asarray(obs, np.float32)
         if x.shape[-1] != self.observation_size:
             raise ValueError(f"obs must have {self.observation_size} entries in its last axis, "
@@ -103,4 +112,22 @@ class NumpyPolicy:
         for kernel, bias in self.layers[:-1]:
             x = np.tanh(x @ kernel + bias)
         kernel, bias = self.layers[-1]
-        return np.clip(x @ kernel + bias, -1.0, 1.0).astype(np.float32)
+        mean = x @ kernel + bias
+        if policy == "mean":
+            return np.clip(mean, -1.0, 1.0).astype(np.float32)
+        return _expected_clipped_gaussian(mean, np.broadcast_to(self.log_std, mean.shape))
+
+
+_erf = np.vectorize(math.erf, otypes=[np.float64])
+
+
+def _expected_clipped_gaussian(mean: np.ndarray, log_std: np.ndarray) -> np.ndarray:
+    """E[clip(a, -1, 1)] for a ~ N(mean, exp(log_std)^2), elementwise, in float32."""
+    mean = np.asarray(mean, np.float64)
+    std = np.exp(np.asarray(log_std, np.float64))
+    z_lo, z_hi = (-1.0 - mean) / std, (1.0 - mean) / std
+    cdf_lo = 0.5 * (1.0 + _erf(z_lo / math.sqrt(2.0)))
+    cdf_hi = 0.5 * (1.0 + _erf(z_hi / math.sqrt(2.0)))
+    pdf = lambda z: np.exp(-0.5 * z * z) / math.sqrt(2.0 * math.pi)  # noqa: E731
+    value = -cdf_lo + (1.0 - cdf_hi) + mean * (cdf_hi - cdf_lo) + std * (pdf(z_lo) - pdf(z_hi))
+    return np.clip(value, -1.0, 1.0).astype(np.float32)

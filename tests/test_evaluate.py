@@ -4,6 +4,8 @@ import json
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from lstc_jax import evaluate
 from lstc_jax.networks import deterministic_action
@@ -88,3 +90,45 @@ def test_sampled_evaluation_is_keyed_and_reduces_to_the_mean_policy_without_nois
     np.testing.assert_allclose(run("sample", -30.0, 3), mean, atol=1e-5)  # std ~0: the mean
     with pytest.raises(ValueError, match="eval policy must be one of"):
         evaluation.make_evaluator(networks, env, 16, 8, "greedy")
+
+
+@settings(max_examples=25, deadline=None)
+@given(mean=st.floats(-3.0, 3.0), log_std=st.floats(-3.0, 1.0))
+def test_expected_clipped_gaussian_matches_a_monte_carlo_estimate(mean, log_std):
+    from lstc_jax.networks import expected_clipped_gaussian
+
+    samples = np.random.default_rng(0).normal(mean, np.exp(log_std), 400_000)
+    oracle = np.clip(samples, -1.0, 1.0).mean()  # standard error below 0.0016
+    got = float(expected_clipped_gaussian(jnp.float32(mean), jnp.float32(log_std)))
+    assert abs(got - oracle) < 0.008
+
+
+def test_expected_action_is_the_clipped_mean_without_noise_and_below_it_near_a_bound():
+    from lstc_jax.networks import expected_clipped_gaussian
+
+    mean = jnp.array([-2.0, -0.5, 0.0, 0.9, 1.5], jnp.float32)
+    np.testing.assert_allclose(expected_clipped_gaussian(mean, jnp.full(5, -30.0)),
+                               np.clip(mean, -1, 1), atol=1e-6)
+    wide = np.asarray(expected_clipped_gaussian(mean, jnp.full(5, np.log(0.25))))
+    assert abs(wide[2]) < 1e-6 and wide[1] == pytest.approx(-0.5, abs=3e-3)  # 2 stds off a bound
+    assert 0.835 < wide[3] < 0.85  # the throttle example of the docstring: 0.9 -> about 0.84
+    assert 0.98 < wide[4] < 1.0 and wide[0] == pytest.approx(-1.0, abs=1e-4)
+    np.testing.assert_allclose(expected_clipped_gaussian(-mean, jnp.full(5, np.log(0.25))), -wide,
+                               atol=1e-6)  # odd in the mean
+
+
+def test_expected_evaluation_reduces_to_the_mean_policy_without_noise():
+    import jax
+
+    from lstc_jax import evaluation
+    from lstc_jax import networks as nets_lib
+    from lstc_jax.config import StaticConfig
+    from lstc_jax.testing.probe_envs import TargetProbe
+
+    env = TargetProbe()
+    networks = nets_lib.make_networks(StaticConfig(algo="ppo"), env.action_size)
+    params = nets_lib.init_network_params(networks, jax.random.key(0), env.observation_size,
+                                          env.action_size, jnp.float32(-30.0))
+    run = {p: np.asarray(jax.jit(evaluation.make_evaluator(networks, env, 16, 8, p))(
+        params, jax.random.key(3), env.default_params).reward) for p in ("mean", "expected")}
+    np.testing.assert_allclose(run["expected"], run["mean"], atol=1e-5)

@@ -36,6 +36,17 @@ def test_numpy_policy_equals_the_jax_policy(trained_like):
     assert policy.header["metadata"] == {"algo": "lstc"}
 
 
+def test_numpy_expected_action_equals_the_jax_one(trained_like):
+    networks, params, path = trained_like
+    policy = NumpyPolicy.load(path)
+    obs = np.random.default_rng(1).uniform(0.0, 1.0, (256, 49)).astype(np.float32)
+    expected = np.asarray(nets.expected_action(networks, params, jnp.asarray(obs)))
+    np.testing.assert_allclose(policy.act(obs, policy="expected"), expected, atol=2e-5)
+    assert np.abs(expected - policy.act(obs)).max() > 0.05  # it is not the clipped mean
+    with pytest.raises(ValueError, match="policy must be"):
+        policy.act(obs, policy="sample")
+
+
 def test_file_has_no_pickle_and_bad_files_are_refused(trained_like, tmp_path):
     _, _, path = trained_like
     with np.load(path, allow_pickle=False) as data:
