@@ -18,11 +18,11 @@ Besides the reverts, the variants include options that are not defaults (``pid_d
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
-from experiments.reproduce_paper import _commit, evaluate_extra_policies, summarise_run, train_one
+from experiments.reproduce_paper import (PROTOCOL_GROUPS, _commit, evaluate_protocol,
+                                         protocol_statistics, summarise_run, train_one)
 
 #: variant name -> (lstc_jax.train flags, what it reverts)
 VARIANTS = {
@@ -77,21 +77,20 @@ def main(argv=None) -> int:
         flags, _ = VARIANTS[name]
         run_dir = args.runs / f"{args.algo}-{name}-seed{args.seed}-{total}"
         train_one(args.algo, args.seed, total, run_dir, flags)
-        evaluate_extra_policies(run_dir)
+        evaluate_protocol(run_dir)
         rows[name] = summarise_run(run_dir)
     command = "python -m experiments.ablate_learning " + " ".join(
         argv if argv is not None else sys.argv[1:])
     lines = [f"# Ablation of {args.algo}'s deviations from the paper (SafeDrive-v1)", "",
              f"`{command.strip()}` at commit `{_commit()}`; seed {args.seed}, {total:g} env steps "
-             "per run; evaluation on the unseen test maps, 10 groups x 20 episodes of the "
-             "deterministic policy, mean ± std over groups (*sampled*: actions sampled as in "
-             "training, means only).", "",
+             f"per run; evaluation on the unseen test maps, {PROTOCOL_GROUPS} groups x 20 "
+             "episodes of the deterministic policy, mean ± std over groups (*sampled*: actions "
+             "sampled as in training, means only).", "",
              "| variant | reverts | success | episode cost | episode reward | success, sampled | "
              "episode cost, sampled | cumulative training cost | final lambda_l | final lambda_s |",
              "|---|---|---|---|---|---|---|---|---|---|"]
     for name, r in rows.items():
-        stats = json.loads((args.runs / f"{args.algo}-{name}-seed{args.seed}-{total}"
-                            / "eval.json").read_text())["statistics"]
+        stats = protocol_statistics(args.runs / f"{args.algo}-{name}-seed{args.seed}-{total}")
         pm = lambda k: f"{stats[k]['mean']:.2f} ± {stats[k]['std']:.2f}"  # noqa: E731
         lines.append(f"| {name} | {VARIANTS[name][1]} | {pm('success_rate')} | "
                      f"{pm('episode_cost')} | {pm('episode_reward')} | "

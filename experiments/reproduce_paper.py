@@ -7,13 +7,14 @@
 Each run is ``python -m lstc_jax.train --algo A --seed S --total-steps N`` (every other setting
 at its default) into ``RUNS/A-seedS``; a finished run (``eval.json`` there) is reused and an
 interrupted one resumed, so rerunning the script continues where it stopped. Every run is then
-evaluated with the paper's protocol (10 groups x 20 episodes of the deterministic policy on the
-unseen test maps), and again with actions sampled as in training (``lstc_jax.evaluate
---policy sample``: the paper does not say which it used). The script writes, under ``OUT``
+evaluated with the paper's protocol three times over (30 groups x 20 episodes of the
+deterministic policy on the unseen test maps: one set of 200 episodes proved too noisy, see
+``PROTOCOL_GROUPS``), and again with actions sampled as in training (``lstc_jax.evaluate
+--policy sample``: the paper does not say which it used), into ``RUNS/A-seedS/protocol/``. The script writes, under ``OUT``
 (default ``experiments/results``):
 
 * ``TAG_table.md``: per algorithm the mean and standard deviation over seeds of the success
-  rate, episode cost and episode reward (each seed's value being its mean over the 10 groups),
+  rate, episode cost and episode reward (each seed's value being its mean over the 30 groups),
   the cumulative training cost, the training feasible-state rate, the compute, next to the
   paper's numbers; then one row per run; with the command, the seeds and the commit;
 * ``TAG_results.json``: the same numbers;
@@ -73,27 +74,40 @@ def train_one(algo: str, seed: int, total_steps: int, run_dir: Path, extra: list
 #: ``expected`` (the mean executed action) is left out: on the three lstc seeds of the last
 #: release it moved cost and success by less than the groups' noise.
 EXTRA_POLICIES = {"sample": "sampled"}
+#: Groups of 20 episodes per evaluation: the paper's 10, three times over. One set of 200
+#: episodes is not enough here: the same policy scored 0.725, 0.570 and 0.595 success on the
+#: 200-episode sets of evaluation seeds 0, 1 and 2 (and 0.6175 on 400 other episodes).
+PROTOCOL_GROUPS = 30
+PROTOCOL_FOLDER = "protocol"
 
 
 def _eval_file(run_dir: Path, policy: str) -> Path:
     from lstc_jax.evaluate import eval_file_stem
 
-    return run_dir / (eval_file_stem("test maps", policy) + ".json")
+    return run_dir / PROTOCOL_FOLDER / (eval_file_stem("test maps", policy) + ".json")
 
 
-def evaluate_extra_policies(run_dir: Path) -> None:
-    """The paper's protocol with each of ``EXTRA_POLICIES``, once per run folder."""
+def evaluate_protocol(run_dir: Path) -> None:
+    """``PROTOCOL_GROUPS`` x 20 test episodes with the mean action and with each of
+    ``EXTRA_POLICIES``, into ``RUN/protocol/``, once per run folder."""
     from lstc_jax.evaluate import main as evaluate_main
 
-    for policy in EXTRA_POLICIES:
+    for policy in ("mean", *EXTRA_POLICIES):
         if not _eval_file(run_dir, policy).is_file():
-            if evaluate_main(["--checkpoint", str(run_dir), "--policy", policy]) != 0:
+            argv = ["--checkpoint", str(run_dir), "--policy", policy, "--groups",
+                    str(PROTOCOL_GROUPS), "--out", str(run_dir / PROTOCOL_FOLDER)]
+            if evaluate_main(argv) != 0:
                 raise SystemExit(f"evaluating {run_dir} with the {policy} policy failed")
+
+
+def protocol_statistics(run_dir: Path, policy: str = "mean") -> dict:
+    """The statistics of ``evaluate_protocol``'s evaluation with ``policy``."""
+    return json.loads(_eval_file(run_dir, policy).read_text())["statistics"]
 
 
 def summarise_run(run_dir: Path) -> dict:
     rows = _rows(run_dir)
-    evaluation = json.loads((run_dir / "eval.json").read_text())["statistics"]
+    evaluation = protocol_statistics(run_dir)
     summary = {
         "run": run_dir.name,
         "success": evaluation["success_rate"]["mean"],
@@ -101,7 +115,7 @@ def summarise_run(run_dir: Path) -> dict:
         "episode_reward": evaluation["episode_reward"]["mean"],
     }
     for policy, prefix in EXTRA_POLICIES.items():
-        stats = json.loads(_eval_file(run_dir, policy).read_text())["statistics"]
+        stats = protocol_statistics(run_dir, policy)
         summary[f"{prefix}_success"] = stats["success_rate"]["mean"]
         summary[f"{prefix}_episode_cost"] = stats["episode_cost"]["mean"]
     return summary | {
@@ -129,7 +143,8 @@ def write_table(results: dict[str, list[dict]], path: Path, command: str,
     lines = ["# SafeDrive-v1: " + "; ".join(f"{a} seeds {' '.join(map(str, s))}"
                                            for a, s in seeds.items()), "",
              f"`{command}` at commit `{commit}`; {total_steps:g} env steps per run; each run "
-             "evaluated on the unseen test maps, 10 groups x 20 episodes of the deterministic "
+             f"evaluated on the unseen test maps, {PROTOCOL_GROUPS} groups x 20 episodes (the paper's "
+             "protocol three times over) of the deterministic "
              "policy (*sampled*: the same with actions sampled as in training); mean ± std over "
              "seeds (population std) of each seed's mean over groups.",
              "",
@@ -190,7 +205,7 @@ def main(argv=None) -> int:
         for seed in seeds_of[algo]:
             run_dir = args.runs / f"{algo}-seed{seed}"
             train_one(algo, seed, total_steps, run_dir, extra)
-            evaluate_extra_policies(run_dir)
+            evaluate_protocol(run_dir)
             results.setdefault(algo, []).append(summarise_run(run_dir))
     command = "python -m experiments.reproduce_paper " + " ".join(argv if argv is not None
                                                                   else sys.argv[1:])
