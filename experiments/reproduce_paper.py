@@ -77,7 +77,7 @@ EXTRA_POLICIES = {"sample": "sampled"}
 #: Groups of 20 episodes per evaluation: the paper's 10, three times over. One set of 200
 #: episodes is not enough here: the same policy scored 0.725, 0.570 and 0.595 success on the
 #: 200-episode sets of evaluation seeds 0, 1 and 2 (and 0.6175 on 400 other episodes).
-PROTOCOL_GROUPS = 30
+PROTOCOL_GROUPS = 30  # also the default of lstc_jax.train's and lstc_jax.evaluate's evaluation
 PROTOCOL_FOLDER = "protocol"
 
 

@@ -259,7 +259,9 @@ class RunConfig:
       total_steps: env steps to train for; rounded up to whole iterations.
       checkpoint_every: iterations between checkpoints (one is also written at the end, on
         Ctrl-C and before stopping on a non-finite value).
-      eval_groups: evaluation groups (paper: 10).
+      eval_groups: evaluation groups (paper: 10; 30 by default, the paper's protocol three times
+        over: the success of one policy over one 200-episode set ranged from 0.57 to 0.725 with
+        the evaluation seed).
       eval_episodes_per_group: episodes per group (paper: 20).
       eval_max_steps: step cap of one evaluation episode (SafeDrive truncates at 1000 itself).
     """
@@ -268,7 +270,7 @@ class RunConfig:
     seed: int = 0
     total_steps: int = 10_000_000
     checkpoint_every: int = 10
-    eval_groups: int = 10
+    eval_groups: int = 30
     eval_episodes_per_group: int = 20
     eval_max_steps: int = 1000
 

@@ -3,7 +3,7 @@
 Loads the run folder's ``config.json`` and ``checkpoint.msgpack``, runs ``--groups`` groups of
 ``--episodes`` episodes with the deterministic policy (``--policy expected``: the mean of the
 clipped action that training executes; ``--policy sample``: actions sampled as in training; the
-paper does not say which) (paper section V-C: 10 groups of 20) on the
+paper does not say which) (paper section V-C: 10 groups of 20; 30 by default) on the
 unseen test maps (default), the training maps, or the maps of a seed range, prints success rate,
 episode cost and episode reward (mean and std over groups) and writes them as Markdown
 (``eval-<maps>[-expected|-sampled].md``, plus ``.json``) into ``--out`` (default: the run folder).
@@ -66,7 +66,8 @@ def build_parser() -> argparse.ArgumentParser:
     maps.add_argument("--scenario", metavar="NAME",
                       help="SafeDrive only: a named scenario family (in_ramp, sharp_left, "
                            "roundabout, intersection) on the test seeds")
-    p.add_argument("--groups", type=_positive, default=10, help="groups of episodes (10)")
+    p.add_argument("--groups", type=_positive, default=30,
+                   help="groups of episodes (30: the paper's 10, three times over)")
     p.add_argument("--episodes", type=_positive, default=20, help="episodes per group (20)")
     p.add_argument("--max-steps", type=_positive, default=1000, help="steps before an episode is cut")
     p.add_argument("--seed", type=int, default=0, help="PRNG seed of the evaluation episodes")
