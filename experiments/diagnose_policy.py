@@ -5,12 +5,12 @@
 
 Runs the deterministic policy (``--policy expected``: the mean executed action; ``sample``:
 sampled actions) of a run folder's checkpoint on the env's test (or training) maps and prints,
-over the episodes: how they end (arrival, out of road, time limit), crash steps per episode split into vehicle and object
-contacts, the longest contact run, the mean speed, the share of the cost from each source, the
-blocks where the exits and crashes happen, and how many exits come within 30 m of an accident
-object or on the left half of the road, and where the nearest car is on the vehicle-contact
-steps (ahead, behind, beside; standing or not). ``--dump`` saves the per-step arrays for a
-closer look.
+over the episodes: how they end (arrival, out of road, time limit), crash steps per episode
+split into vehicle and object contacts, the longest contact run, the mean speed, the share of
+the cost from each source, the blocks where the exits and crashes happen, and how many exits
+come within 30 m of an accident object or on the left half of the road, and where the nearest
+car is on the vehicle-contact steps (ahead, behind, beside; standing or not). ``--dump`` saves
+the per-step arrays for a closer look.
 Only the network parameters are read from the checkpoint, so it also reads run folders of older
 formats.
 """

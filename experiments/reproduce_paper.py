@@ -10,8 +10,8 @@ interrupted one resumed, so rerunning the script continues where it stopped. Eve
 evaluated with the paper's protocol three times over (30 groups x 20 episodes of the
 deterministic policy on the unseen test maps: one set of 200 episodes proved too noisy, see
 ``PROTOCOL_GROUPS``), and again with actions sampled as in training (``lstc_jax.evaluate
---policy sample``: the paper does not say which it used), into ``RUNS/A-seedS/protocol/``. The script writes, under ``OUT``
-(default ``experiments/results``):
+--policy sample``: the paper does not say which it used), into ``RUNS/A-seedS/protocol/``.
+The script writes, under ``OUT`` (default ``experiments/results``):
 
 * ``TAG_table.md``: per algorithm the mean and standard deviation over seeds of the success
   rate, episode cost and episode reward (each seed's value being its mean over the 30 groups),
@@ -143,10 +143,10 @@ def write_table(results: dict[str, list[dict]], path: Path, command: str,
     lines = ["# SafeDrive-v1: " + "; ".join(f"{a} seeds {' '.join(map(str, s))}"
                                            for a, s in seeds.items()), "",
              f"`{command}` at commit `{commit}`; {total_steps:g} env steps per run; each run "
-             f"evaluated on the unseen test maps, {PROTOCOL_GROUPS} groups x 20 episodes (the paper's "
-             "protocol three times over) of the deterministic "
-             "policy (*sampled*: the same with actions sampled as in training); mean ± std over "
-             "seeds (population std) of each seed's mean over groups.",
+             f"evaluated on the unseen test maps, {PROTOCOL_GROUPS} groups x 20 episodes (the "
+             "paper's protocol three times over) of the deterministic policy (*sampled*: the "
+             "same with actions sampled as in training); mean ± std over seeds (population "
+             "std) of each seed's mean over groups.",
              "",
              "| algorithm | seeds | success | episode cost | episode reward | " + _extra_headers()
              + "cumulative training cost | training feasible-state rate | minutes per run | "

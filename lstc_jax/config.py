@@ -44,8 +44,8 @@ Where the paper is silent, and what we chose (and why):
   SafeMetaDrive config uses 0, which makes lambda_l grow for as long as any cost occurs. b = 1
   is the cost of a single road exit, so leaving the road meets it exactly. The last release's
   b = 3 left room for a driving policy (one cone passed costs 4-17 steps) but let the test cost
-  settle near 4; at 1e7 steps, seed 0, b = 1.5 gave a higher success and a lower test and
-  training cost than b = 3 (README, *Options measured*).
+  settle near 4.5; over 3 seeds at 1e7 steps b = 1.5 cut LSTC's test cost by about 1 per
+  episode and its training cost by 18%, for about 0.1 success (README, *Does it learn?*).
 * J_c is the mean cost of the last ``cost_window_episodes = 100`` finished episodes (OmniSafe's
   window). Before any episode has finished, J_c is taken to equal b, so the long-term dual step
   is a no-op instead of a NaN (the OmniSafe bug in ``safe-rl.md`` section 4).
