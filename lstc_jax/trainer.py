@@ -178,9 +178,9 @@ class Trainer:
         self, params: networks.NetworkParams, key: jax.Array, env_params: Any, num_episodes: int,
         max_steps: int, policy: str = "mean",
     ) -> evaluation.EpisodeResults:
-        """Evaluation of ``num_episodes`` episodes with the mean (or ``policy="sample"``: sampled)
-        action (numpy results, see ``lstc_jax.evaluation``); compiled once per
-        (num_episodes, max_steps, policy)."""
+        """Evaluation of ``num_episodes`` episodes with one of ``networks.EVAL_POLICIES`` (the
+        clipped mean action by default; numpy results, see ``lstc_jax.evaluation``); compiled
+        once per (num_episodes, max_steps, policy)."""
         size = (num_episodes, max_steps, policy)
         if size not in self._evaluators:
             self._evaluators[size] = jax.jit(evaluation.make_evaluator(
