@@ -52,6 +52,8 @@ VARIANTS = {
                    "an option, not a revert: lambda_s held at 1 instead of 0.5"),
     "centred_validation": (["--validation-baseline", "batch_mean"],
                            "an option, not a revert: B centred over the minibatch's windows"),
+    "train_maps_100": (["--train-maps", "100"],
+                       "an option, not a revert: 100 training maps instead of the paper's 20"),
     "paper": (["--alpha-s", "0.01", "--cost-limit", "1", "--dual-optimizer", "sgd",
                "--penalty-scale", "none", "--value-target-lambda", "0", "--validation-margin",
                "0"], "all of them: the paper as printed, with the last release's b = 1"),

@@ -191,7 +191,7 @@ def main(argv=None) -> int:
     parser.add_argument("--dump", type=Path, help="also save the per-step arrays (npz) here")
     args = parser.parse_args(argv)
     static, _, run = read_config(args.checkpoint, any_format=True)
-    spec = make_env(args.env or run.env)
+    spec = make_env(args.env or run.env, run.train_maps)
     networks = nets_lib.make_networks(static, spec.env.action_size)
     params = load_params(args.checkpoint, networks, spec.env)
     env_params = spec.test_params if args.maps == "test" else spec.train_params

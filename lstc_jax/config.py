@@ -264,6 +264,8 @@ class RunConfig:
         the evaluation seed).
       eval_episodes_per_group: episodes per group (paper: 20).
       eval_max_steps: step cap of one evaluation episode (SafeDrive truncates at 1000 itself).
+      train_maps: maps in a SafeDrive env's training bank (the paper: 20; at most 100, so that
+        the training seeds ``1000 .. 1000+train_maps-1`` stay below the test seeds from 1100).
     """
 
     env: str = "SafeDrive-v1"
@@ -273,6 +275,7 @@ class RunConfig:
     eval_groups: int = 30
     eval_episodes_per_group: int = 20
     eval_max_steps: int = 1000
+    train_maps: int = 20
 
 
 def _is_int(value: Any) -> bool:
@@ -350,6 +353,7 @@ def validate_run(run: RunConfig, static: StaticConfig) -> RunConfig:
     _require_int("eval_groups", run.eval_groups, 0)
     _require_int("eval_episodes_per_group", run.eval_episodes_per_group, 1)
     _require_int("eval_max_steps", run.eval_max_steps, 1)
+    _require_int("train_maps", run.train_maps, 1, 100)
     del static
     return run
 

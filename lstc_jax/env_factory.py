@@ -16,6 +16,8 @@ import functools
 from typing import Any
 
 DEFAULT_ENV = "SafeDrive-v1"
+#: training maps of a SafeDrive env unless asked otherwise (the paper's Table III: 20)
+DEFAULT_TRAIN_MAPS = 20
 
 
 @dataclasses.dataclass(frozen=True)
@@ -42,8 +44,14 @@ def _probe(name: str):
 
 
 @functools.lru_cache(maxsize=None)
-def make_env(name: str = DEFAULT_ENV) -> EnvSpec:
-    """Build (once per process) the env called ``name``; ``ValueError`` if it cannot be made."""
+def make_env(name: str = DEFAULT_ENV, train_maps: int = DEFAULT_TRAIN_MAPS) -> EnvSpec:
+    """Build (once per process) the env called ``name``; ``ValueError`` if it cannot be made.
+
+    ``train_maps``: maps in a SafeDrive env's training bank (seeds ``1000 .. 1000+train_maps-1``;
+    the test bank keeps its 20 maps from seed 1100). Other envs take only the default.
+    """
+    if name.startswith(("gymnax:", "probe:")) and train_maps != DEFAULT_TRAIN_MAPS:
+        raise ValueError(f"train_maps applies to SafeDrive envs only, got {train_maps} for {name!r}")
     if name.startswith("gymnax:"):
         from lstc_jax.gymnax_adapter import make_gymnax
 
@@ -58,7 +66,7 @@ def make_env(name: str = DEFAULT_ENV) -> EnvSpec:
             raise ValueError(
                 f"env {name!r} is not available: this checkout's envs package has no make() yet; "
                 "try --env probe:costly-shortcut or --env gymnax:CartPole-v1")
-        env = make(name)
+        env = make(name, num_train_maps=train_maps)
     train_params = env.default_params
     test_params = getattr(env, "test_params", train_params)
     return EnvSpec(name, env, train_params, test_params)

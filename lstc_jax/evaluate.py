@@ -91,7 +91,7 @@ def load_run(directory: Path):
     if not ckpt.has_checkpoint(directory):
         raise ValueError(f"--checkpoint {directory}: no {ckpt.CHECKPOINT_NAME} there")
     static, hparams, run = read_config(directory)
-    trainer, spec = get_trainer(static, run.env)
+    trainer, spec = get_trainer(static, run.env, run.train_maps)
     template = trainer.init(run_keys(run.seed)[0], hparams)
     state, _ = ckpt.load_checkpoint(directory, template)
     return static, run, trainer, spec, state

@@ -82,7 +82,7 @@ def run_sweep(
     cfg.validate_static(static)
     cfg.validate_run(run, static)
     hparams = cfg.validate_hyperparams(stacked_hyperparams(members))
-    trainer, spec = get_trainer(static, run.env)
+    trainer, spec = get_trainer(static, run.env, run.train_maps)
     out.mkdir(parents=True, exist_ok=True)
     atomic_write_bytes(out / "sweep.json", json.dumps({
         "static": cfg.static_to_dict(static), "run": cfg.run_to_dict(run), "members": members,
@@ -194,7 +194,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             out = Path("runs") / f"sweep-{static.algo}-{time.strftime('%Y%m%d-%H%M%S')}"
         cfg.validate_static(static)
         cfg.validate_hyperparams(stacked_hyperparams(members))
-        get_trainer(static, run.env)
+        get_trainer(static, run.env, run.train_maps)
     except ValueError as error:
         print(f"error: {error}", file=sys.stderr)
         return 2

@@ -26,7 +26,7 @@ import jax
 
 from lstc_jax import checkpoint as ckpt
 from lstc_jax import config as cfg
-from lstc_jax.env_factory import EnvSpec, make_env
+from lstc_jax.env_factory import DEFAULT_TRAIN_MAPS, EnvSpec, make_env
 from lstc_jax.evaluation import format_table, group_statistics
 from lstc_jax.metrics_log import MetricsLog
 from lstc_jax.trainer import LOSS_METRICS, Trainer, iteration_key, run_keys
@@ -92,6 +92,7 @@ RUN_HELP = {
     "eval_groups": "evaluation groups (0 skips the evaluation)",
     "eval_episodes_per_group": "episodes per evaluation group",
     "eval_max_steps": "step cap of an evaluation episode",
+    "train_maps": "SafeDrive only: maps in the training bank, 1-100 (the paper: 20)",
 }
 
 
@@ -193,10 +194,10 @@ def read_config(directory: Path, any_format: bool = False
         raise ValueError(f"--resume {directory}: unreadable {CONFIG_NAME} ({error})") from None
 
 
-def env_config_dict(env_name: str) -> dict[str, Any] | None:
-    """The static configuration of the env called ``env_name`` (JSON values), or None when the
-    env has none (gymnax, probes)."""
-    config = getattr(make_env(env_name).env, "config", None)
+def env_config_dict(run: cfg.RunConfig) -> dict[str, Any] | None:
+    """The static configuration of the run's env (JSON values), or None when the env has none
+    (gymnax, probes)."""
+    config = getattr(make_env(run.env, run.train_maps).env, "config", None)
     if config is None or not dataclasses.is_dataclass(config):
         return None
     return json.loads(json.dumps(dataclasses.asdict(config)))
@@ -209,7 +210,7 @@ def stored_env_config(directory: Path) -> dict[str, Any] | None:
 def write_config(directory: Path, plan: RunPlan) -> None:
     data = {"format": CONFIG_FORMAT, "static": cfg.static_to_dict(plan.static),
             "hparams": cfg.hyperparams_to_dict(plan.hparams), "run": cfg.run_to_dict(plan.run),
-            "env_config": env_config_dict(plan.run.env)}
+            "env_config": env_config_dict(plan.run)}
     ckpt.atomic_write_bytes(Path(directory) / CONFIG_NAME, (json.dumps(data, indent=2) + "\n").encode())
 
 
@@ -232,7 +233,7 @@ def plan_from_args(given: dict[str, Any]) -> RunPlan:
                     f"{_flag(name)} {value} differs from the run in {directory} "
                     f"({stored[name]}); a resumed run keeps its configuration")
         stored_env = stored_env_config(directory)
-        current_env = env_config_dict(run.env)
+        current_env = env_config_dict(run)
         if stored_env != current_env:
             changed = sorted(k for k in set(stored_env or {}) | set(current_env or {})
                              if (stored_env or {}).get(k) != (current_env or {}).get(k))
@@ -263,13 +264,14 @@ def plan_from_args(given: dict[str, Any]) -> RunPlan:
     return RunPlan(static, hparams, run, out, resume)
 
 
-_TRAINERS: dict[tuple[cfg.StaticConfig, str], Trainer] = {}
+_TRAINERS: dict[tuple[cfg.StaticConfig, str, int], Trainer] = {}
 
 
-def get_trainer(static: cfg.StaticConfig, env_name: str) -> tuple[Trainer, EnvSpec]:
+def get_trainer(static: cfg.StaticConfig, env_name: str,
+                train_maps: int = DEFAULT_TRAIN_MAPS) -> tuple[Trainer, EnvSpec]:
     """The ``Trainer`` of a config and env, built (and compiled) once per process."""
-    spec = make_env(env_name)
-    key = (static, env_name)
+    spec = make_env(env_name, train_maps)
+    key = (static, env_name, train_maps)
     if key not in _TRAINERS:
         _TRAINERS[key] = Trainer(static, spec.env, spec.train_params)
     return _TRAINERS[key], spec
@@ -331,7 +333,7 @@ def execute(plan: RunPlan, progress: bool = True) -> RunResult:
     """Train (or continue) the planned run, checkpointing and logging; then evaluate."""
     from tqdm import tqdm
 
-    trainer, spec = get_trainer(plan.static, plan.run.env)
+    trainer, spec = get_trainer(plan.static, plan.run.env, plan.run.train_maps)
     plan.out.mkdir(parents=True, exist_ok=True)
     if not plan.resume:
         write_config(plan.out, plan)
@@ -407,7 +409,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     progress = not given.pop("no_progress", False)
     try:
         plan = plan_from_args(given)
-        get_trainer(plan.static, plan.run.env)
+        get_trainer(plan.static, plan.run.env, plan.run.train_maps)
     except ValueError as error:
         print(f"error: {error}", file=sys.stderr)
         return 2
