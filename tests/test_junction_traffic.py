@@ -102,6 +102,54 @@ def test_planned_exits_are_lane_successors_random_and_stable():
     np.testing.assert_array_equal(np.asarray(nxt.seg)[valid, 2], seg[valid, 3])
 
 
+def test_chain_maps_plan_and_drive_as_the_general_rules():
+    """On Straight/Curve banks (``branching`` False) the chain plan equals ``plan_lanes`` for
+    every segment row and lane, and traffic driven with the chain rules equals traffic driven
+    with the general ones."""
+    chain = envs.make("SafeDrive-v0")
+    assert not chain.config.branching and FULL.config.branching
+    maps = chain.default_params.maps
+    for m in range(3):
+        road = jax.tree_util.tree_map(lambda x: x[m], maps)
+        n = int(road.route_length)
+        seg = jnp.repeat(jnp.arange(n, dtype=jnp.int32), 3)
+        lane = jnp.tile(jnp.arange(3, dtype=jnp.int32), n)
+        seeds = jax.random.bits(jax.random.key(m), seg.shape, jnp.uint32)
+        general = tr.plan_lanes(road, seg, lane, seeds, jnp.arange(seg.shape[0], dtype=jnp.int32))
+        fast = tr.plan_chain(road, seg, lane)
+        for a, b in zip(jax.tree_util.tree_leaves(general), jax.tree_util.tree_leaves(fast)):
+            np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    p = chain.make_params(traffic_density=0.2, accident_prob=1.0)
+
+    @jax.jit
+    def both(keys):
+        states, _ = jax.vmap(chain.reset, in_axes=(0, None))(keys, p)
+        states = chain.with_road(states, p)
+        states = states.replace(traffic=states.traffic.replace(active=states.traffic.valid))
+
+        def run(branching):
+            def step(state, t):
+                cars = tr.step_traffic(
+                    state.traffic, state.objects, state.road, jnp.int32(10_000), jnp.int32(-1),
+                    jnp.float32(0), jnp.float32(0), world_to_frenet(state.road, FAR_AWAY),
+                    jnp.float32(0), jnp.float32(4.5), jnp.float32(2.0), p.traffic_speed_kmh,
+                    p.dynamics, t, junctions=False, branching=branching)
+                return state.replace(traffic=cars), None
+            return jax.vmap(lambda s: jax.lax.scan(step, s, jnp.arange(200))[0].traffic)(states)
+        return run(True), run(False)
+
+    general, fast = both(jax.random.split(jax.random.key(5), 6))
+    assert int(np.asarray(general.segs_done).sum()) > 0  # the cars did cross segments
+    # Every discrete decision agrees; positions and speeds up to XLA's float reassociation of
+    # the two programs (about 1e-3 m after 200 steps).
+    for a, b in zip(jax.tree_util.tree_leaves(general), jax.tree_util.tree_leaves(fast)):
+        a, b = np.asarray(a), np.asarray(b)
+        if np.issubdtype(a.dtype, np.floating):
+            np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-2)
+        else:
+            np.testing.assert_array_equal(a, b)
+
+
 # ------------------------------------------------------------------ junction lane conflicts
 @pytest.mark.parametrize("name", ["roundabout", "intersection"])
 def test_junction_conflict_table_matches_shapely(name):

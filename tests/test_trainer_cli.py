@@ -113,6 +113,8 @@ def test_bad_flags_stop_before_compiling(tmp_path, capsys):
         (["--window-length", "0"], "window_length"),
         (["--gamma", "1.5"], "gamma"),
         (["--env", "probe:nope"], "probe"),
+        (["--train-maps", "101"], "train_maps"),
+        (["--train-maps", "5"], "SafeDrive envs only"),
     ]
     for flags, name in cases:
         args = SMALL + ["--total-steps", "256", "--out", str(tmp_path / "x")] + flags
@@ -184,6 +186,22 @@ def test_help_lists_every_flag():
     for flag in ("--algo", "--total-steps", "--num-envs", "--seed", "--cost-limit", "--out",
                  "--resume", "--learning-rate", "--lambda-s-init", "--alpha-l", "--window-length"):
         assert flag in result.stdout
+
+
+def test_train_maps_sizes_the_training_bank_only():
+    from lstc_jax.env_factory import make_env
+
+    default, three = make_env("SafeDrive-v0"), make_env("SafeDrive-v0", 3)
+    assert default.train_params.maps.length.shape[0] == 20
+    assert three.train_params.maps.length.shape[0] == 3
+    assert three.env.config.num_train_maps == 3
+    # the same seeds give the same maps, and the unseen test bank does not move
+    for a, b in zip(jax.tree_util.tree_leaves(three.train_params.maps),
+                    jax.tree_util.tree_leaves(default.train_params.maps)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b)[:3])
+    for a, b in zip(jax.tree_util.tree_leaves(three.test_params),
+                    jax.tree_util.tree_leaves(default.test_params)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
 
 
 @pytest.mark.slow

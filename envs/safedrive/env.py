@@ -173,7 +173,7 @@ class SafeDriveEnv(Environment[State, EnvParams]):
             state.traffic, state.objects, road, ego.route_pos, loc.seg, loc.s, loc.d, ego_frenet,
             kin.speed, ego.spec.length, ego.spec.width, params.traffic_speed_kmh, params.dynamics,
             state.step,
-            junctions=c.junctions)
+            junctions=c.junctions, branching=c.branching)
 
         rolled = contacts.roll(state.objects, params.dynamics.dt)
         hit = contacts.detect(kin, ego.spec, cars, rolled)

@@ -178,6 +178,23 @@ def plan_lanes(road: RoadMap, seg: jax.Array, lane: jax.Array, route_seed: jax.A
     return LanePlan(seg=seg_h, shift=shift, start=start, scale=scale, stop=stop)
 
 
+def plan_chain(road: RoadMap, seg: jax.Array, lane: jax.Array) -> LanePlan:
+    """``plan_lanes`` on a chain map (Straight and Curve blocks only): segment ``i`` leads into
+    ``i + 1`` with the same lanes, so the plan is the next segments' rows and no lane ends short
+    of the map's end. Equal to ``plan_lanes`` there, without its successor look-ups and hashes."""
+    hops = jnp.arange(-1, PLAN_AHEAD + 1, dtype=jnp.int32)
+    seg_h = seg[:, None] + hops[None, :]
+    seg_h = jnp.where((seg_h >= 0) & (seg_h < road.route_length), seg_h, -1)
+    safe = jnp.maximum(seg_h, 0)
+    lane_d = (lane[:, None] + 0.5) * road.lane_width[safe]
+    scale = jnp.where(seg_h >= 0, 1.0 + road.curvature[safe] * lane_d, 1.0)
+    span = jnp.where(seg_h >= 0, road.length[safe] * scale, 0.0)
+    ahead_starts = jnp.cumsum(span[:, 1:], axis=1) - span[:, 1:]
+    start = jnp.concatenate([-span[:, :1], ahead_starts], axis=1)
+    return LanePlan(seg=seg_h, shift=jnp.zeros_like(seg_h), start=start, scale=scale,
+                    stop=jnp.full(seg.shape, jnp.inf, jnp.float32))
+
+
 def _obstacles(traffic: TrafficState, objects: StaticObjects, ego_seg, ego_s, ego_d, ego_speed,
                ego_width):
     """Everything a car may follow, as flat arrays (N,) with N = K + 2 * NB + 1: segment, s (m),
@@ -230,6 +247,19 @@ def _along_plan(plan: LanePlan, own_pos, lane_width, obs_seg, obs_s, obs_d):
     ahead = jnp.where(found, at - own_pos[:, None], jnp.inf)
     lateral = obs_d[None, :] - shift * lane_width[:, None]
     return found, ahead, lateral
+
+
+def _along_chain(plan: LanePlan, own_pos, obs_seg, obs_s, obs_d):
+    """``_along_plan`` on a chain map (``plan_chain``): the hop of an obstacle is its segment's
+    offset from the car's, so no (K, H, N) match is needed, and lanes never shift."""
+    H = plan.seg.shape[1]
+    hop = obs_seg[None, :] - plan.seg[:, 1:2] + 1  # (K, N)
+    safe_hop = jnp.clip(hop, 0, H - 1)
+    found = (hop == safe_hop) & (jnp.take_along_axis(plan.seg, safe_hop, axis=1) >= 0)
+    start = jnp.take_along_axis(plan.start, safe_hop, axis=1)
+    scale = jnp.take_along_axis(plan.scale, safe_hop, axis=1)
+    ahead = jnp.where(found, start + obs_s[None, :] * scale - own_pos[:, None], jnp.inf)
+    return found, ahead, jnp.broadcast_to(obs_d[None, :], ahead.shape)
 
 
 def _band_overlap(d, half_wid, lo, hi, margin):
@@ -388,12 +418,15 @@ def _junction_rules(road, plan, traffic, own_pos, dist_to_next, occupied, reques
 
 def step_traffic(traffic: TrafficState, objects: StaticObjects, road: RoadMap, ego_route_pos,
                  ego_seg, ego_s, ego_d, ego_frenet, ego_speed, ego_length, ego_width, target_kmh,
-                 dyn_params, step, junctions: bool = False) -> TrafficState:
+                 dyn_params, step, junctions: bool = False,
+                 branching: bool = True) -> TrafficState:
     """Advance every traffic car by one control step (``step``: the env's step counter).
 
     ``junctions`` (static) turns on the reservation of junction lanes (``junction_wait``) and
     the check for the ego standing in a car's path on overlapping junction segments, needed on
-    maps with intersections and roundabouts only.
+    maps with intersections and roundabouts only. ``branching`` (static) False: every map is a
+    chain of equal-lane segments (Straight/Curve banks), so lane plans are the next rows
+    (``plan_chain``) and there are no lane ends or forced merges.
 
     The ego: its route position, segment and Frenet ``(s, d)`` there (``ego_seg``, ``ego_s``,
     ``ego_d``, ()), its ``(s, d)`` on every segment (``ego_frenet``, (S,) each, from
@@ -407,7 +440,11 @@ def step_traffic(traffic: TrafficState, objects: StaticObjects, road: RoadMap, e
     w = road.lane_width[traffic.seg]
     n_lanes = road.num_lanes[traffic.seg]
     hw = 0.5 * traffic.spec.width
-    plan = plan_lanes(road, traffic.seg, traffic.target_lane, traffic.route_seed, traffic.segs_done)
+    if branching:
+        plan = plan_lanes(road, traffic.seg, traffic.target_lane, traffic.route_seed,
+                          traffic.segs_done)
+    else:
+        plan = plan_chain(road, traffic.seg, traffic.target_lane)
     own_pos = traffic.s * plan.scale[:, 1]
 
     obs_seg, obs_s, obs_d, half_wid, speed, valid = _obstacles(
@@ -419,7 +456,10 @@ def step_traffic(traffic: TrafficState, objects: StaticObjects, road: RoadMap, e
     # A car changing lanes claims both lanes for the others too.
     obs_d = obs_d.at[:K].set(0.5 * (lo + hi))
     half_wid = half_wid.at[:K].set(0.5 * (hi - lo))
-    found, ahead, lateral = _along_plan(plan, own_pos, w, obs_seg, obs_s, obs_d)
+    if branching:
+        found, ahead, lateral = _along_plan(plan, own_pos, w, obs_seg, obs_s, obs_d)
+    else:
+        found, ahead, lateral = _along_chain(plan, own_pos, obs_seg, obs_s, obs_d)
     n_obs = obs_seg.shape[0]
     usable = found & valid[None, :] & (jnp.arange(n_obs)[None, :] != jnp.arange(K)[:, None])
     # A car the ego just ran into does not yield to it (``contacts``); the ego is the last row.
@@ -463,6 +503,8 @@ def step_traffic(traffic: TrafficState, objects: StaticObjects, road: RoadMap, e
     road_goes_on = jnp.any(road.successors[traffic.seg] >= 0, axis=-1)
 
     def lane_stops(candidate):
+        if not branching:
+            return jnp.zeros(candidate.shape, bool)
         return road_goes_on & lane_ends(road, traffic.seg, candidate)
 
     def lane_option(offset):

@@ -121,6 +121,12 @@ class EnvConfig:
                                  block_vocabulary=self.block_vocabulary)
 
     @property
+    def branching(self) -> bool:
+        """Whether lanes may split, join or end on these maps (ramps, forks, junctions); False
+        for Straight/Curve chains, whose traffic then skips lane plans and forced merges."""
+        return self.scenario is not None or self.block_vocabulary != "straight_curve"
+
+    @property
     def junctions(self) -> bool:
         """Whether maps may hold intersections or roundabouts (traffic then checks crossing
         paths)."""
