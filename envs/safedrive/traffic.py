@@ -138,6 +138,20 @@ def _select(onehot: jax.Array, values: jax.Array, empty) -> jax.Array:
     return jnp.where(jnp.any(onehot, axis=-1), picked, empty)
 
 
+def _hop_extents(road: RoadMap, seg_h: jax.Array, lane_h: jax.Array):
+    """(start, span, scale) (K, H) of plan hops ``seg_h`` (K, H; -1: none) driven in lanes
+    ``lane_h`` (broadcast to K, H): where each hop starts along the car's lane (hop 0 is the
+    segment behind, hop 1 starts at 0), its lane-metre length, and lane metres per
+    reference-line metre."""
+    safe = jnp.maximum(seg_h, 0)
+    lane_d = (lane_h + 0.5) * road.lane_width[safe]
+    scale = jnp.where(seg_h >= 0, 1.0 + road.curvature[safe] * lane_d, 1.0)
+    span = jnp.where(seg_h >= 0, road.length[safe] * scale, 0.0)
+    ahead_starts = jnp.cumsum(span[:, 1:], axis=1) - span[:, 1:]  # hops 1.. start at 0, L1, ..
+    start = jnp.concatenate([-span[:, :1], ahead_starts], axis=1)
+    return start, span, scale
+
+
 def plan_lanes(road: RoadMap, seg: jax.Array, lane: jax.Array, route_seed: jax.Array,
                segs_done: jax.Array) -> LanePlan:
     """Each car's planned lane from its current segment ``seg`` and lane ``lane`` (K,).
@@ -166,12 +180,7 @@ def plan_lanes(road: RoadMap, seg: jax.Array, lane: jax.Array, route_seed: jax.A
         lanes.append(cur_lane)
     seg_h = jnp.stack(segs, axis=1).astype(jnp.int32)
     lane_h = jnp.stack(lanes, axis=1)
-    safe = jnp.maximum(seg_h, 0)
-    lane_d = (lane_h + 0.5) * road.lane_width[safe]
-    scale = jnp.where(seg_h >= 0, 1.0 + road.curvature[safe] * lane_d, 1.0)
-    span = jnp.where(seg_h >= 0, road.length[safe] * scale, 0.0)
-    ahead_starts = jnp.cumsum(span[:, 1:], axis=1) - span[:, 1:]  # hops 1.. start at 0, L1, ..
-    start = jnp.concatenate([-span[:, :1], ahead_starts], axis=1)
+    start, span, scale = _hop_extents(road, seg_h, lane_h)
     hop_end = start + span
     stop = _select(jnp.arange(seg_h.shape[1])[None, :] == stop_hop[:, None], hop_end, jnp.inf)
     shift = jnp.where(seg_h >= 0, lane_h - lane[:, None], 0).astype(jnp.int32)
@@ -185,12 +194,7 @@ def plan_chain(road: RoadMap, seg: jax.Array, lane: jax.Array) -> LanePlan:
     hops = jnp.arange(-1, PLAN_AHEAD + 1, dtype=jnp.int32)
     seg_h = seg[:, None] + hops[None, :]
     seg_h = jnp.where((seg_h >= 0) & (seg_h < road.route_length), seg_h, -1)
-    safe = jnp.maximum(seg_h, 0)
-    lane_d = (lane[:, None] + 0.5) * road.lane_width[safe]
-    scale = jnp.where(seg_h >= 0, 1.0 + road.curvature[safe] * lane_d, 1.0)
-    span = jnp.where(seg_h >= 0, road.length[safe] * scale, 0.0)
-    ahead_starts = jnp.cumsum(span[:, 1:], axis=1) - span[:, 1:]
-    start = jnp.concatenate([-span[:, :1], ahead_starts], axis=1)
+    start, _, scale = _hop_extents(road, seg_h, lane[:, None])
     return LanePlan(seg=seg_h, shift=jnp.zeros_like(seg_h), start=start, scale=scale,
                     stop=jnp.full(seg.shape, jnp.inf, jnp.float32))
 
