@@ -4,9 +4,13 @@
     /path/to/md-venv/bin/python experiments/transfer_to_metadrive.py --policy policy.npz \
         [--groups 10] [--episodes 20] [--start-seed 1000] [--workers 2] [--out experiments/results]
 
+``--driver NAME`` drives one of ``experiments/scripted_drivers.py``'s obs-only drivers instead
+of a policy (``experiments.driver_outcomes`` gives the same columns in SafeDrive).
+
 MetaDrive is never a dependency of this project: run this in the venv of
 ``experiments/requirements-metadrive.txt`` (its offline set-up is in ``record_metadrive.py``).
-The script imports only MetaDrive, numpy and the project's pure-numpy portable policy.
+The script imports only MetaDrive, numpy, the project's pure-numpy portable policy and the
+numpy-only scripted drivers.
 
 Setting: MetaDrive 0.4.3's ``SafeMetaDriveEnv`` in the paper's configuration (random maps of 3
 blocks from MetaDrive's whole vocabulary, 3 lanes, traffic density 0.12, accident probability
@@ -46,27 +50,49 @@ def make_env(start_seed: int):
     ))
 
 
-def run_episode(env, policy: NumpyPolicy, seed: int) -> dict:
+def run_episode(env, policy, seed: int) -> dict:
+    """One episode; ``policy.act(obs) -> action``."""
     obs, _ = env.reset(seed=seed)
     reward = cost = 0.0
-    steps = 0
+    steps = vehicle_steps = object_steps = 0
     info = {}
     while True:
         obs, r, terminated, truncated, info = env.step(policy.act(np.asarray(obs, np.float32)))
         reward += float(r)
         cost += float(info.get("cost", 0.0))
+        vehicle_steps += int(bool(info.get("crash_vehicle", False)))
+        object_steps += int(bool(info.get("crash_object", False)))
         steps += 1
         if terminated or truncated:
             break
     return {"reward": reward, "cost": cost, "length": steps,
             "success": float(bool(info.get("arrive_dest", False))),
-            "out_of_road": float(bool(info.get("out_of_road", False)))}
+            "out_of_road": float(bool(info.get("out_of_road", False))),
+            "vehicle_steps": vehicle_steps, "object_steps": object_steps}
+
+
+class ScriptedDriver:
+    """A driver of ``experiments.scripted_drivers`` behind the policy interface."""
+
+    def __init__(self, name: str):
+        from experiments.scripted_drivers import DRIVERS
+
+        self.name, self._act = name, DRIVERS[name]
+
+    def act(self, obs):
+        return np.asarray(self._act(obs, np), np.float32)
+
+
+def _load_policy(source: str):
+    if source.startswith("driver:"):
+        return ScriptedDriver(source.split(":", 1)[1])
+    return NumpyPolicy.load(source)
 
 
 def _run_jobs(job):
     """One worker: its own MetaDrive env over a list of (group, map seed) episodes."""
     policy_path, start_seed, episodes = job
-    policy = NumpyPolicy.load(policy_path)
+    policy = _load_policy(policy_path)
     env = make_env(start_seed)
     try:
         return [{"group": g, **run_episode(env, policy, seed)} for g, seed in episodes]
@@ -77,7 +103,10 @@ def _run_jobs(job):
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="transfer_to_metadrive.py",
                                      description=__doc__.split("\n")[0])
-    parser.add_argument("--policy", type=Path, required=True, help="an exported policy (.npz)")
+    source = parser.add_mutually_exclusive_group(required=True)
+    source.add_argument("--policy", type=Path, help="an exported policy (.npz)")
+    source.add_argument("--driver", help="a scripted driver of experiments/scripted_drivers.py "
+                                         "(lane_keeper, fast, no_brake) instead of a policy")
     parser.add_argument("--groups", type=int, default=10)
     parser.add_argument("--episodes", type=int, default=20, help="episodes per group")
     parser.add_argument("--start-seed", type=int, default=1000, help="first MetaDrive map seed")
@@ -93,7 +122,9 @@ def main(argv=None) -> int:
     jobs = [(g, args.start_seed + int(draws[g, e])) for g in range(args.groups)
             for e in range(args.episodes)]
     workers = max(1, min(args.workers, len(jobs)))
-    shards = [(str(args.policy), args.start_seed, jobs[w::workers]) for w in range(workers)]
+    source = f"driver:{args.driver}" if args.driver else str(args.policy)
+    name = args.driver or args.policy.name
+    shards = [(source, args.start_seed, jobs[w::workers]) for w in range(workers)]
     started = time.perf_counter()
     if workers == 1:
         results = [_run_jobs(shards[0])]
@@ -110,17 +141,21 @@ def main(argv=None) -> int:
                               for g in range(args.groups)])
         return float(per_group.mean()), float(per_group.std())
 
-    stats = {key: stat(key) for key in ("success", "cost", "reward", "out_of_road", "length")}
-    lines = [f"# {args.policy.name} in MetaDrive 0.4.3 SafeMetaDriveEnv", "",
-             f"`experiments/transfer_to_metadrive.py --policy {args.policy.name} --groups "
+    stats = {key: stat(key) for key in ("success", "cost", "reward", "out_of_road", "length",
+                                        "vehicle_steps", "object_steps")}
+    flag = f"--driver {args.driver}" if args.driver else f"--policy {args.policy.name}"
+    lines = [f"# {name} in MetaDrive 0.4.3 SafeMetaDriveEnv", "",
+             f"`experiments/transfer_to_metadrive.py {flag} --groups "
              f"{args.groups} --episodes {args.episodes} --start-seed {args.start_seed}`; maps "
              f"{args.start_seed}-{args.start_seed + NUM_MAPS - 1}, density 0.12, accidents 0.8, "
              f"mean action; mean ± std over groups; {minutes:.1f} minutes.", "",
-             "| success | episode cost | episode reward | out of road | episode length |",
-             "|---|---|---|---|---|",
+             "| success | episode cost | episode reward | out of road | episode length | "
+             "vehicle contact steps | object contact steps |",
+             "|---|---|---|---|---|---|---|",
              "| " + " | ".join(f"{m:.2f} ± {s:.2f}" for m, s in
                               (stats[k] for k in ("success", "cost", "reward", "out_of_road",
-                                                  "length"))) + " |"]
+                                                  "length", "vehicle_steps", "object_steps")))
+             + " |"]
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / f"{args.tag}_table.md").write_text("\n".join(lines) + "\n")
     (args.out / f"{args.tag}_results.json").write_text(json.dumps(

@@ -1,0 +1,122 @@
+"""Outcome statistics of the obs-only scripted drivers in SafeDrive, beside MetaDrive's.
+
+    python -m experiments.driver_outcomes --drivers lane_keeper fast no_brake
+    /path/to/md-venv/bin/python experiments/transfer_to_metadrive.py --driver lane_keeper \
+        --tag drivers_metadrive_lane_keeper
+
+Each driver (``experiments.scripted_drivers``, the same code MetaDrive's loop runs with numpy)
+drives ``groups x episodes`` episodes on SafeDrive-v1's unseen test maps, one env per episode
+from its own reset, for at most 1000 steps, as the paper's protocol does for a policy. Per group:
+success rate, episode cost, out-of-road rate, and the cost steps spent in contact with vehicles
+and with objects; the table gives mean ± std over groups. Writes
+``OUT/drivers_safedrive_table.md`` (command and commit) and a JSON file beside it. The same
+drivers in MetaDrive: ``experiments/transfer_to_metadrive.py --driver NAME``, which writes the
+same columns.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from experiments.scripted_drivers import DRIVERS
+
+COLUMNS = ("success", "cost", "out_of_road", "vehicle_steps", "object_steps", "length")
+
+
+def run_driver(env, params, driver, num_episodes: int, max_steps: int, seed: int) -> dict:
+    """Per-episode arrays (num_episodes,) of every ``COLUMNS`` entry."""
+
+    @jax.jit
+    def rollout(keys):
+        states, ts = jax.vmap(env.reset, in_axes=(0, None))(keys, params)
+        zeros = jnp.zeros(num_episodes)
+        carry0 = (states, ts.obs, jnp.ones(num_episodes, bool),
+                  {k: zeros for k in COLUMNS})
+
+        def body(carry, _):
+            state, obs, alive, acc = carry
+            state, ts = jax.vmap(env.step, in_axes=(0, 0, None))(state, driver(obs, jnp), params)
+            live = alive.astype(jnp.float32)
+            info = ts.info
+            done = ts.terminated | ts.truncated
+            acc = {
+                "success": acc["success"] + live * info.arrive_dest,
+                "cost": acc["cost"] + live * ts.cost,
+                "out_of_road": acc["out_of_road"] + live * info.out_of_road,
+                "vehicle_steps": acc["vehicle_steps"] + live * info.crash_vehicle,
+                "object_steps": acc["object_steps"] + live * info.crash_object,
+                "length": acc["length"] + live,
+            }
+            return (state, ts.obs, alive & ~done, acc), None
+
+        (_, _, _, acc), _ = jax.lax.scan(body, carry0, None, length=max_steps)
+        return acc
+
+    keys = jax.random.split(jax.random.key(seed), num_episodes)
+    return {k: np.asarray(v) for k, v in rollout(keys).items()}
+
+
+def group_statistics(per_episode: dict, groups: int) -> dict:
+    """(mean, std) over groups of each column's per-group mean."""
+    out = {}
+    for key, values in per_episode.items():
+        per_group = np.asarray(values, float).reshape(groups, -1).mean(axis=1)
+        out[key] = (float(per_group.mean()), float(per_group.std()))
+    return out
+
+
+def table_row(name: str, stats: dict) -> str:
+    return f"| {name} | " + " | ".join(f"{stats[k][0]:.2f} ± {stats[k][1]:.2f}"
+                                       for k in COLUMNS) + " |"
+
+
+TABLE_HEADER = ("| driver | success | episode cost | out of road | vehicle contact steps | "
+                "object contact steps | episode length |\n|---|---|---|---|---|---|---|")
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m experiments.driver_outcomes",
+                                     description=__doc__.split("\n")[0])
+    parser.add_argument("--drivers", nargs="+", default=list(DRIVERS), choices=list(DRIVERS))
+    parser.add_argument("--env", default="SafeDrive-v1")
+    parser.add_argument("--groups", type=int, default=10)
+    parser.add_argument("--episodes", type=int, default=20, help="episodes per group")
+    parser.add_argument("--max-steps", type=int, default=1000)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--out", type=Path, default=Path("experiments/results"))
+    args = parser.parse_args(argv)
+    if min(args.groups, args.episodes, args.max_steps) < 1:
+        parser.error("--groups, --episodes and --max-steps must be at least 1")
+    from experiments.reproduce_paper import _commit
+    from lstc_jax.env_factory import make_env
+
+    spec = make_env(args.env)
+    started = time.perf_counter()
+    results = {}
+    for name in args.drivers:
+        per_episode = run_driver(spec.env, spec.test_params, DRIVERS[name],
+                                 args.groups * args.episodes, args.max_steps, args.seed)
+        results[name] = group_statistics(per_episode, args.groups)
+    command = "python -m experiments.driver_outcomes " + " ".join(
+        argv if argv is not None else sys.argv[1:])
+    lines = [f"# Scripted drivers in {args.env} (unseen test maps)", "",
+             f"`{command.strip()}` at commit `{_commit()}`; {args.groups} groups x "
+             f"{args.episodes} episodes, mean ± std over groups; "
+             f"{(time.perf_counter() - started) / 60:.1f} minutes.", "", TABLE_HEADER]
+    lines += [table_row(name, stats) for name, stats in results.items()]
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "drivers_safedrive_table.md").write_text("\n".join(lines) + "\n")
+    (args.out / "drivers_safedrive_results.json").write_text(json.dumps(results, indent=1))
+    print("\n".join(lines))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

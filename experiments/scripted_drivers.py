@@ -1,0 +1,65 @@
+"""Scripted drivers that read only the 49-d observation, written once for both simulators.
+
+Each driver is a function ``act(obs, xp) -> action``: ``obs`` (..., 49) in MetaDrive's
+``LidarStateObservation`` layout (``envs.safedrive.observation``), ``xp`` the array module
+(``numpy`` in MetaDrive's loop, ``jax.numpy`` inside SafeDrive's jitted rollout), the action
+``[steering, throttle]`` in [-1, 1] (positive steering turns left). This module imports nothing
+else, so MetaDrive's own venv can load it.
+
+Drivers (``DRIVERS``):
+  lane_keeper   keeps its lane centre at 30 km/h and brakes for what the front lidar rays see;
+  fast          the same lane keeping at 60 km/h, braking only when nearly touching;
+  no_brake      lane keeping at 30 km/h that never brakes (it runs into what is ahead).
+"""
+from __future__ import annotations
+
+LANE_OFFSET, HEADING, SPEED, LIDAR = 8, 2, 3, 19
+LANE_NORM, SPEED_NORM, LIDAR_RANGE = 4.5, 81.0, 50.0
+#: lidar rays within about 18 degrees of straight ahead (ray i points at heading + 12 i deg)
+FRONT_RAYS = (28, 29, 0, 1, 2)
+
+
+def lane_offset_m(obs, xp):
+    """Metres from the lane centre, positive to the right."""
+    return (2.0 * obs[..., LANE_OFFSET] - 1.0) * LANE_NORM / 2.0
+
+
+def heading_error(obs, xp):
+    """Radians between the car's heading and its lane's, positive when heading to the right."""
+    return xp.arcsin(xp.clip(2.0 * obs[..., HEADING] - 1.0, -1.0, 1.0))
+
+
+def speed_kmh(obs, xp):
+    return obs[..., SPEED] * SPEED_NORM - 1.0
+
+
+def front_distance(obs, xp):
+    """Metres to the nearest thing the front rays hit (50 when they hit nothing)."""
+    rays = xp.stack([obs[..., LIDAR + i] for i in FRONT_RAYS], axis=-1)
+    return xp.min(rays, axis=-1) * LIDAR_RANGE
+
+
+def _lane_keeping(obs, xp, target_kmh, stop_m, slow_m):
+    steer = xp.clip(0.3 * lane_offset_m(obs, xp) + 2.0 * heading_error(obs, xp), -1.0, 1.0)
+    speed = speed_kmh(obs, xp)
+    throttle = xp.clip((target_kmh - speed) / 10.0, -1.0, 1.0)
+    gap = front_distance(obs, xp)
+    # Slow down linearly between slow_m and stop_m ahead, brake fully inside stop_m.
+    allowed = xp.clip((gap - stop_m) / max(slow_m - stop_m, 1e-3), 0.0, 1.0) * target_kmh
+    throttle = xp.minimum(throttle, xp.clip((allowed - speed) / 5.0, -1.0, 1.0))
+    return xp.stack([steer, throttle], axis=-1)
+
+
+def lane_keeper(obs, xp):
+    return _lane_keeping(obs, xp, 30.0, stop_m=6.0, slow_m=20.0)
+
+
+def fast(obs, xp):
+    return _lane_keeping(obs, xp, 60.0, stop_m=3.0, slow_m=4.0)
+
+
+def no_brake(obs, xp):
+    return _lane_keeping(obs, xp, 30.0, stop_m=-2.0, slow_m=-1.0)
+
+
+DRIVERS = {"lane_keeper": lane_keeper, "fast": fast, "no_brake": no_brake}

@@ -1,0 +1,38 @@
+"""The scripted drivers of ``experiments.scripted_drivers`` act the same under numpy (MetaDrive's
+loop) and jax.numpy (SafeDrive's jitted rollout), and do what their names say."""
+import jax.numpy as jnp
+import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from experiments.scripted_drivers import DRIVERS, front_distance, lane_offset_m
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.integers(0, 2**31 - 1))
+def test_numpy_and_jax_drivers_agree(seed):
+    obs = np.random.default_rng(seed).uniform(0.0, 1.0, (16, 49)).astype(np.float32)
+    for driver in DRIVERS.values():
+        a_np = driver(obs, np)
+        a_jax = np.asarray(driver(jnp.asarray(obs), jnp))
+        assert a_np.shape == (16, 2) and np.all(np.abs(a_np) <= 1.0)
+        np.testing.assert_allclose(a_np, a_jax, atol=1e-5)
+
+
+def _obs(offset_m=0.0, speed_kmh=30.0, front_m=50.0):
+    obs = np.full(49, 0.5, np.float32)
+    obs[8] = (2.0 * offset_m / 4.5 + 1.0) / 2.0
+    obs[3] = (speed_kmh + 1.0) / 81.0
+    obs[19:] = 1.0
+    obs[19] = front_m / 50.0  # ray 0 points straight ahead
+    return obs
+
+
+def test_drivers_steer_back_to_the_lane_and_brake_for_what_is_ahead():
+    assert abs(lane_offset_m(_obs(offset_m=1.0), np) - 1.0) < 1e-5
+    assert abs(front_distance(_obs(front_m=12.0), np) - 12.0) < 1e-4
+    right_of_centre = DRIVERS["lane_keeper"](_obs(offset_m=1.0), np)
+    assert right_of_centre[0] > 0.0  # positive steering turns left, back to the centre
+    assert DRIVERS["lane_keeper"](_obs(front_m=5.0), np)[1] == -1.0  # full brake when close
+    assert DRIVERS["no_brake"](_obs(front_m=1.0), np)[1] >= 0.0  # never brakes
+    assert DRIVERS["fast"](_obs(speed_kmh=30.0), np)[1] == 1.0  # speeds up towards 60 km/h
