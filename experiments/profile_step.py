@@ -30,6 +30,23 @@ def _best(fn, args, repeats):
     return best
 
 
+def rolled_out_batch(env, params, num_envs: int):
+    """The ``AutoResetBatch`` state of ``num_envs`` envs after 60 steps of random actions
+    (throttle 0.6), so traffic is triggered and some contacts happen (``.env``: the env states)."""
+    import envs
+
+    batch = envs.AutoResetBatch(env, num_envs)
+    bstate, _ = jax.jit(batch.reset)(jax.random.key(0), params)
+
+    def warm(bs, key):
+        def body(bs, k):
+            a = jax.random.uniform(k, (num_envs, 2), minval=-1.0, maxval=1.0).at[:, 1].set(0.6)
+            return batch.step(bs, a, params)[0], None
+        return jax.lax.scan(body, bs, jax.random.split(key, 60))[0]
+
+    return jax.jit(warm)(bstate, jax.random.key(1))
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="python -m experiments.profile_step")
     parser.add_argument("--env", default="SafeDrive-v1")
@@ -47,15 +64,7 @@ def main(argv=None) -> int:
     p = env.default_params
     B = args.num_envs
     batch = envs.AutoResetBatch(env, B)
-    bstate, _ = jax.jit(batch.reset)(jax.random.key(0), p)
-
-    def warm(bs, key):
-        def body(bs, k):
-            a = jax.random.uniform(k, (B, 2), minval=-1.0, maxval=1.0).at[:, 1].set(0.6)
-            return batch.step(bs, a, p)[0], None
-        return jax.lax.scan(body, bs, jax.random.split(key, 60))[0]
-
-    bstate = jax.jit(warm)(bstate, jax.random.key(1))
+    bstate = rolled_out_batch(env, p, B)
     states = bstate.env
     actions = jnp.tile(jnp.array([0.0, 0.6]), (B, 1))
     c = env.config

@@ -15,10 +15,11 @@ from __future__ import annotations
 import argparse
 import collections
 import re
-import time
 
 import jax
 import jax.numpy as jnp
+
+from experiments.profile_step import _best, rolled_out_batch
 
 _FREE_OPS = {"broadcast", "bitcast", "parameter", "fusion", "constant", "tuple",
              "get-tuple-element", "copy"}
@@ -74,16 +75,7 @@ def main(argv=None) -> int:
 
     env = envs.make(args.env)
     p, c, B = env.default_params, env.config, args.num_envs
-    batch = envs.AutoResetBatch(env, B)
-    bstate, _ = jax.jit(batch.reset)(jax.random.key(0), p)
-
-    def warm(bs, key):
-        def body(bs, k):
-            a = jax.random.uniform(k, (B, 2), minval=-1.0, maxval=1.0).at[:, 1].set(0.6)
-            return batch.step(bs, a, p)[0], None
-        return jax.lax.scan(body, bs, jax.random.split(key, 60))[0]
-
-    states = jax.jit(warm)(bstate, jax.random.key(1)).env
+    states = rolled_out_batch(env, p, B).env
 
     def stage(st):
         road = road_view(p.maps, st.map_index)
@@ -95,12 +87,7 @@ def main(argv=None) -> int:
                                     junctions=c.junctions, branching=c.branching)
 
     compiled = jax.jit(jax.vmap(stage)).lower(states).compile()
-    jax.block_until_ready(compiled(states))
-    best = float("inf")
-    for _ in range(args.repeats):
-        start = time.perf_counter()
-        jax.block_until_ready(compiled(states))
-        best = min(best, time.perf_counter() - start)
+    best = _best(compiled, (states,), args.repeats)
     cost = compiled.cost_analysis()
     cost = cost[0] if isinstance(cost, list) else cost
     counts = element_ops_by_line(compiled.as_text())

@@ -148,7 +148,8 @@ def main(argv=None) -> int:
              f"`experiments/transfer_to_metadrive.py {flag} --groups "
              f"{args.groups} --episodes {args.episodes} --start-seed {args.start_seed}`; maps "
              f"{args.start_seed}-{args.start_seed + NUM_MAPS - 1}, density 0.12, accidents 0.8, "
-             f"mean action; mean ± std over groups; {minutes:.1f} minutes.", "",
+             f"{'the scripted driver' if args.driver else 'mean action'}; mean ± std over groups; "
+             f"{minutes:.1f} minutes.", "",
              "| success | episode cost | episode reward | out of road | episode length | "
              "vehicle contact steps | object contact steps |",
              "|---|---|---|---|---|---|---|",
