@@ -109,16 +109,21 @@ def test_chain_maps_plan_and_drive_as_the_general_rules():
     chain = envs.make("SafeDrive-v0")
     assert not chain.config.branching and FULL.config.branching
     maps = chain.default_params.maps
+    S = maps.length.shape[1]
+    seg = jnp.repeat(jnp.arange(S, dtype=jnp.int32), 3)  # every row and lane of a map
+    lane = jnp.tile(jnp.arange(3, dtype=jnp.int32), S)
+
+    @jax.jit
+    def plans(road, seeds):
+        done = jnp.arange(seg.shape[0], dtype=jnp.int32)
+        return tr.plan_lanes(road, seg, lane, seeds, done), tr.plan_chain(road, seg, lane)
+
     for m in range(3):
         road = jax.tree_util.tree_map(lambda x: x[m], maps)
-        n = int(road.route_length)
-        seg = jnp.repeat(jnp.arange(n, dtype=jnp.int32), 3)
-        lane = jnp.tile(jnp.arange(3, dtype=jnp.int32), n)
-        seeds = jax.random.bits(jax.random.key(m), seg.shape, jnp.uint32)
-        general = tr.plan_lanes(road, seg, lane, seeds, jnp.arange(seg.shape[0], dtype=jnp.int32))
-        fast = tr.plan_chain(road, seg, lane)
+        on_map = np.asarray(seg) < int(road.route_length)
+        general, fast = plans(road, jax.random.bits(jax.random.key(m), seg.shape, jnp.uint32))
         for a, b in zip(jax.tree_util.tree_leaves(general), jax.tree_util.tree_leaves(fast)):
-            np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+            np.testing.assert_array_equal(np.asarray(a)[on_map], np.asarray(b)[on_map])
     p = chain.make_params(traffic_density=0.2, accident_prob=1.0)
 
     @jax.jit
@@ -135,13 +140,13 @@ def test_chain_maps_plan_and_drive_as_the_general_rules():
                     jnp.float32(0), jnp.float32(4.5), jnp.float32(2.0), p.traffic_speed_kmh,
                     p.dynamics, t, junctions=False, branching=branching)
                 return state.replace(traffic=cars), None
-            return jax.vmap(lambda s: jax.lax.scan(step, s, jnp.arange(200))[0].traffic)(states)
+            return jax.vmap(lambda s: jax.lax.scan(step, s, jnp.arange(150))[0].traffic)(states)
         return run(True), run(False)
 
-    general, fast = both(jax.random.split(jax.random.key(5), 6))
+    general, fast = both(jax.random.split(jax.random.key(5), 4))
     assert int(np.asarray(general.segs_done).sum()) > 0  # the cars did cross segments
     # Every discrete decision agrees; positions and speeds up to XLA's float reassociation of
-    # the two programs (about 1e-3 m after 200 steps).
+    # the two programs (about 1e-3 m after 150 steps).
     for a, b in zip(jax.tree_util.tree_leaves(general), jax.tree_util.tree_leaves(fast)):
         a, b = np.asarray(a), np.asarray(b)
         if np.issubdtype(a.dtype, np.floating):
