@@ -13,7 +13,7 @@ paper's protocol (10 x 20 test episodes). Writes ``OUT/TAG_ALGO_table.md`` (with
 command, the seed and the commit; ``--tag`` defaults to ``ablation``) and
 ``OUT/TAG_ALGO_curves.png``.
 Besides the reverts, the variants include options that are not defaults (``pid_dual``,
-``batch_rate_jc``, ``cost_normalized``, ``lambda_max_2``).
+``batch_rate_jc``, ``cost_normalized``, ``lambda_max_2``, ``train_maps_100``).
 """
 from __future__ import annotations
 
