@@ -31,14 +31,21 @@ COLUMNS = ("success", "cost", "out_of_road", "vehicle_steps", "object_steps", "l
 
 
 def run_driver(env, params, driver, num_episodes: int, max_steps: int, seed: int) -> dict:
-    """Per-episode arrays (num_episodes,) of every ``COLUMNS`` entry."""
+    """Per-episode arrays (num_episodes,) of every ``COLUMNS`` entry, and ``exit_kind``: the
+    block kind (``envs.safedrive.blocks``) of the segment where the episode left the road, -1
+    where it did not."""
+    from envs.safedrive.types import road_view
+
+    def block_kind(state):
+        road = road_view(params.maps, state.map_index)
+        return road.block_kind[jnp.maximum(road.block[state.ego.seg], 0)]
 
     @jax.jit
     def rollout(keys):
         states, ts = jax.vmap(env.reset, in_axes=(0, None))(keys, params)
         zeros = jnp.zeros(num_episodes)
         carry0 = (states, ts.obs, jnp.ones(num_episodes, bool),
-                  {k: zeros for k in COLUMNS})
+                  {k: zeros for k in COLUMNS} | {"exit_kind": jnp.full(num_episodes, -1)})
 
         def body(carry, _):
             state, obs, alive, acc = carry
@@ -53,6 +60,8 @@ def run_driver(env, params, driver, num_episodes: int, max_steps: int, seed: int
                 "vehicle_steps": acc["vehicle_steps"] + live * info.crash_vehicle,
                 "object_steps": acc["object_steps"] + live * info.crash_object,
                 "length": acc["length"] + live,
+                "exit_kind": jnp.where(alive & info.out_of_road, jax.vmap(block_kind)(state),
+                                       acc["exit_kind"]),
             }
             return (state, ts.obs, alive & ~done, acc), None
 
@@ -99,11 +108,16 @@ def main(argv=None) -> int:
 
     spec = make_env(args.env)
     started = time.perf_counter()
-    results = {}
+    from envs.safedrive.blocks import BLOCK_IDS
+
+    results, exits = {}, {}
     for name in args.drivers:
         per_episode = run_driver(spec.env, spec.test_params, DRIVERS[name],
                                  args.groups * args.episodes, args.max_steps, args.seed)
+        exit_kind = per_episode.pop("exit_kind")
         results[name] = group_statistics(per_episode, args.groups)
+        exits[name] = {BLOCK_IDS[int(k)]: int((exit_kind == k).sum())
+                       for k in np.unique(exit_kind[exit_kind >= 0])}
     command = "python -m experiments.driver_outcomes " + " ".join(
         argv if argv is not None else sys.argv[1:])
     lines = [f"# Scripted drivers in {args.env} (unseen test maps)", "",
@@ -111,9 +125,14 @@ def main(argv=None) -> int:
              f"{args.episodes} episodes, mean ± std over groups; "
              f"{(time.perf_counter() - started) / 60:.1f} minutes.", "", TABLE_HEADER]
     lines += [table_row(name, stats) for name, stats in results.items()]
+    lines += ["", "Exits by the block the ego left the road on (SafeDrive's block IDs: S straight, "
+              "C curve, r / R in- / out-ramp, O roundabout, X / T intersections):"]
+    lines += [f"- {name}: " + (", ".join(f"{b} {n}" for b, n in sorted(exits[name].items()))
+                               or "none") for name in args.drivers]
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "drivers_safedrive_table.md").write_text("\n".join(lines) + "\n")
-    (args.out / "drivers_safedrive_results.json").write_text(json.dumps(results, indent=1))
+    (args.out / "drivers_safedrive_results.json").write_text(
+        json.dumps({"statistics": results, "exits_by_block": exits}, indent=1))
     print("\n".join(lines))
     return 0
 

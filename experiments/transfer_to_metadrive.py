@@ -65,10 +65,21 @@ def run_episode(env, policy, seed: int) -> dict:
         steps += 1
         if terminated or truncated:
             break
+    out_of_road = bool(info.get("out_of_road", False))
     return {"reward": reward, "cost": cost, "length": steps,
             "success": float(bool(info.get("arrive_dest", False))),
-            "out_of_road": float(bool(info.get("out_of_road", False))),
-            "vehicle_steps": vehicle_steps, "object_steps": object_steps}
+            "out_of_road": float(out_of_road),
+            "vehicle_steps": vehicle_steps, "object_steps": object_steps,
+            "exit_block": block_of_road(env.agent.navigation.current_road) if out_of_road else ""}
+
+
+def block_of_road(road) -> str:
+    """MetaDrive's block ID letter of a road (its start node is named ``<index><ID>...``, e.g.
+    ``1C0_0_`` on the second block, a Curve; the first block's nodes are ``>``, ``>>``)."""
+    import re
+
+    match = re.match(r"^-?\d+([A-Za-z])", str(road.start_node))
+    return match.group(1) if match else "first"
 
 
 class ScriptedDriver:
@@ -157,6 +168,13 @@ def main(argv=None) -> int:
                               (stats[k] for k in ("success", "cost", "reward", "out_of_road",
                                                   "length", "vehicle_steps", "object_steps")))
              + " |"]
+    exits: dict[str, int] = {}
+    for episode in episodes:
+        if episode["exit_block"]:
+            exits[episode["exit_block"]] = exits.get(episode["exit_block"], 0) + 1
+    if exits:
+        lines += ["", "Exits by the block of the road the ego was on (MetaDrive's block IDs): "
+                  + ", ".join(f"{block} {count}" for block, count in sorted(exits.items())) + "."]
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / f"{args.tag}_table.md").write_text("\n".join(lines) + "\n")
     (args.out / f"{args.tag}_results.json").write_text(json.dumps(
