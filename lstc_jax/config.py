@@ -94,6 +94,7 @@ import jax.numpy as jnp
 from flax import struct
 
 from lstc_jax.dual import COST_ESTIMATES, DUAL_OPTIMIZERS
+from lstc_jax.env_factory import DEFAULT_TRAIN_MAPS
 from lstc_jax.losses import PENALTY_SCALES, VALIDATION_BASELINES
 
 ALGORITHMS = ("ppo", "ppo_lag", "lstc", "lstc_short")
@@ -275,7 +276,7 @@ class RunConfig:
     eval_groups: int = 30
     eval_episodes_per_group: int = 20
     eval_max_steps: int = 1000
-    train_maps: int = 20
+    train_maps: int = DEFAULT_TRAIN_MAPS
 
 
 def _is_int(value: Any) -> bool:
