@@ -754,6 +754,27 @@ def test_a_car_the_ego_ran_into_does_not_yield_to_it():
     assert np.asarray(ts.info.crash_vehicle).any() and not np.asarray(states.traffic.pushed_by_ego).any()
 
 
+def test_a_car_already_inside_the_ego_drives_out_of_it():
+    """A car whose body already overlaps the standing ego (it crossed the ego's path, or the ego
+    drove into its side) drives on out of it: held at its last pose, as a car running into the ego
+    from behind is, it would stand inside the ego and cost every step (an LSTC policy met such
+    20-30-step contacts at intersections). A car running in from behind is still held."""
+    p = params(**EMPTY)
+    state, _ = reset1(jax.random.key(5), p)
+    inside = with_one_car(state, p, -2.0, speed=5.0)  # centre 2 m behind the ego's: overlapping
+    _, (states, ts) = rollout_open(inside, jnp.zeros((OPEN_STEPS, 2)), p)
+    hit = np.asarray(ts.info.crash_vehicle)
+    assert hit[0] and not hit[-1]
+    # In contact only while it drives the ~4.4 m out (about 5 m/s: under 1.5 s), never standing.
+    assert hit.sum() <= 15, hit.sum()
+    assert np.all(np.asarray(states.traffic.speed[:, 0]) > 0.0)
+    # The same car 5.5 m behind (not yet touching) and closing is held at its last pose.
+    behind = with_one_car(state, p, -5.5, speed=8.0)
+    _, (states, ts) = rollout_open(behind, jnp.zeros((OPEN_STEPS, 2)), p)
+    first = int(np.argmax(np.asarray(ts.info.crash_vehicle)))
+    assert float(states.traffic.speed[first, 0]) == 0.0
+
+
 @pytest.mark.parametrize("speed_kmh, overtakes", [(30.0, False), (15.0, True)])
 def test_a_car_overtakes_only_off_the_normal_speed(speed_kmh, overtakes):
     """A car 15 m behind a leader of its own speed, the next lane empty, its decision due: at

@@ -351,6 +351,7 @@ def test_accidents_only_on_metadrive_accident_roads():
     st = _full_resets()
     o, road = st.objects, st.road
     ramp_scenes = 0
+    rightmost_boxes_checked = []
     for b in range(o.box_valid.shape[0]):
         allowed = set(road.block_accident_segs[b].reshape(-1).tolist()) - {-1}
         allowed |= {int(road.predecessors[b, a, 0]) for a in allowed}  # a triangle may sit behind
@@ -359,7 +360,20 @@ def test_accidents_only_on_metadrive_accident_roads():
         kinds = road.block_kind[b][road.block[b][np.asarray(segs, int)]] if segs else []
         assert set(np.asarray(kinds).tolist()) <= set(generator.ACCIDENT_BLOCKS)
         ramp_scenes += int(np.isin(kinds, [generator.BLOCK_IN_RAMP, generator.BLOCK_OUT_RAMP]).any())
+        # MetaDrive never puts a scene on the rightmost lane of a ramp's road_2 (its on_left
+        # is forced there): neither a taper nor a broken-down car or barrier.
+        ramp_road_2 = {int(road.block_accident_segs[b, blk, 1])
+                       for blk in range(road.block_kind.shape[1])
+                       if road.block_kind[b, blk] in (generator.BLOCK_IN_RAMP, generator.BLOCK_OUT_RAMP)}
+        lane_of = lambda seg, d: int(d // road.lane_width[b, seg])  # noqa: E731
+        for seg, d in zip(o.box_seg[b][o.box_valid[b]], o.box_d[b][o.box_valid[b]]):
+            if int(seg) in ramp_road_2:
+                rightmost_boxes_checked.append(lane_of(seg, d) < road.num_lanes[b, seg] - 1)
+        for seg, d in zip(o.circle_seg[b][o.circle_valid[b]], o.circle_d[b][o.circle_valid[b]]):
+            if int(seg) in ramp_road_2:
+                assert d < road.lane_width[b, seg] * (road.num_lanes[b, seg] - 1), (b, seg, d)
     assert ramp_scenes > 0  # ramps do get scenes
+    assert rightmost_boxes_checked and all(rightmost_boxes_checked)
 
 
 # ------------------------------------------------------------------ the scripted controller

@@ -230,7 +230,8 @@ def test_accident_frequency_matches_accident_prob(prob):
     n = has.size
     assert abs(has.mean() - prob) < 5 * math.sqrt(prob * (1 - prob) / n)
     m = kinds.size
-    for kind, p in ((0, 0.67), (1, 0.165), (2, 0.165)):
+    # MetaDrive: a cone taper when rand() > 0.67, else a broken-down car or a barrier, 50/50.
+    for kind, p in ((0, 0.33), (1, 0.335), (2, 0.335)):
         assert abs(np.mean(kinds == kind) - p) < 5 * math.sqrt(p * (1 - p) / m), kind
 
 

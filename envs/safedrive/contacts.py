@@ -17,6 +17,12 @@ Calibrated on MetaDrive 0.4.3's recorded contacts (``tests/data/metadrive/contac
   stay in contact. A traffic car that runs into the ego from behind or from the
   side is held at its last pose and stopped (Bullet would keep the bodies apart; a kinematic car
   driven on would stay inside the ego), and the ego drives on. Nothing bounces back.
+* A car whose body already overlapped the ego's before the step (a car crossing the ego's path
+  at a junction drives through the held ego, as it follows its lane) is never held: it drives on
+  out of the ego and does not yield to it meanwhile. Held, it stood inside the ego once its centre
+  had passed the ego's, for 20-30 steps of cost. (MetaDrive stops both cars at such a hit, the
+  crossing car keeping about half its speed, and presses them together while the car pushes:
+  recorded by hand, not yet in the contact data.)
 * A traffic car the ego ran into (ahead of it) is marked ``pushed_by_ego`` and, on the next
   step, does not yield to the ego: MetaDrive's IDM sees only objects localised on its own lanes,
   so a car whose side the ego's nose touches drives on while Bullet parts the bodies. SafeDrive's
@@ -105,7 +111,13 @@ def respond(old: dynamics.Kinematics, new: dynamics.Kinematics, spec: dynamics.V
     kin = jax.tree_util.tree_map(lambda n, o: jnp.where(held, o, n), new, old)
     kin = kin.replace(speed=jnp.where(held, ego_after, new.speed), steer=new.steer,
                       curvature=new.curvature)
-    hit_by = hit.car & ~hit_ahead
+    # A car that already overlapped the ego before this step (it crossed the ego's path, or the
+    # ego drove into its side) drives on out of the ego's body: holding it there would leave it
+    # standing inside the ego (a crossing car frozen across the ego's nose for 20-30 steps).
+    was_inside = boxes_overlap(jnp.stack([old.x, old.y]), old.heading, spec.length, spec.width,
+                               old_cars.xy, old_cars.heading, old_cars.spec.length,
+                               old_cars.spec.width) & old_cars.valid
+    hit_by = hit.car & ~hit_ahead & ~was_inside
     back = lambda n, o: jnp.where(hit_by.reshape(hit_by.shape + (1,) * (n.ndim - 1)), o, n)  # noqa: E731
     cars = cars.replace(seg=back(cars.seg, old_cars.seg), s=back(cars.s, old_cars.s),
                         d=back(cars.d, old_cars.d), xy=back(cars.xy, old_cars.xy),
@@ -114,7 +126,7 @@ def respond(old: dynamics.Kinematics, new: dynamics.Kinematics, spec: dynamics.V
                         target_lane=back(cars.target_lane, old_cars.target_lane),
                         speed=jnp.where(hit_ahead, jnp.maximum(cars.speed, struck_after),
                                         jnp.where(hit_by, 0.0, cars.speed)),
-                        pushed_by_ego=hit_ahead)
+                        pushed_by_ego=hit_ahead | (hit.car & was_inside))
     attempted = new_xy - jnp.stack([old.x, old.y])
     objects = objects.replace(
         box_xy=objects.box_xy + jnp.where(hit_box_car[:, None], attempted[None, :], 0.0),

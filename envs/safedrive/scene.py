@@ -2,11 +2,12 @@
 
 Accidents (``TrafficObjectManager``): each Straight, Curve, InRamp or OutRamp block after the first
 holds a scene with probability ``accident_prob``, on the roads MetaDrive allows
-(``RoadMap.block_accident_segs``: ``road_1``, ``road_2``). With probability 0.67 it is a cone
+(``RoadMap.block_accident_segs``: ``road_1``, ``road_2``). With probability 0.33 it is a cone
 taper on the leftmost or rightmost lane of road_2 of a Curve, road_1 of a Straight or a random one
 of a ramp's two (always the leftmost lane on a ramp's road_2), centred 15 m before the road's end:
 12 cones, 2 m apart from -12 m to +10 m, set 0, 1, 2, 3, 3, 3, 3, 3, 3, 2, 1, 0 m in from the
-lane's outer edge. Otherwise either a broken-down car (random type, static) with a warning
+lane's outer edge (MetaDrive draws the taper when ``rand() > PROHIBIT_SCENE_PROB = 0.67``, so
+0.67 is the probability of the other two). Otherwise either a broken-down car (random type, static) with a warning
 triangle 10 m behind it, or a barrier, each equally likely, at a lane centre: the rightmost lane
 with probability 1/2, else one of the others; on a random one of the block's accident roads, in
 that road's second half. The barrier is 0.6 m along the lane and 2.0 m across it, the footprint
@@ -34,7 +35,8 @@ from envs.safedrive import dynamics, generator
 from envs.safedrive.road import RoadMap, frenet_to_world
 from envs.safedrive.types import CONES_PER_SCENE, EnvConfig, EnvParams, StaticObjects, TrafficState
 
-CONE_SCENE_PROB = 0.67
+#: MetaDrive's ``TrafficObjectManager``: ``if rand() > PROHIBIT_SCENE_PROB (0.67)`` the taper.
+CONE_SCENE_PROB = 1.0 - 0.67
 CONE_CENTRE_FROM_END = 15.0
 CONE_LONGITUDES = jnp.arange(-12.0, 11.0, 2.0)
 CONE_LATERALS = jnp.array([0.0, 1.0, 2.0, 3.0, 3.0, 3.0, 3.0, 3.0, 3.0, 2.0, 1.0, 0.0])
@@ -128,13 +130,16 @@ def sample_accidents(key: jax.Array, road: RoadMap, config: EnvConfig, params: E
     cone_xy, _ = frenet_to_world(road, cone_seg, cone_s, cone_d)
 
     # Broken-down car or barrier, with the car's warning triangle 10 m behind it: MetaDrive picks
-    # the rightmost lane half of the time, else one of the others, and a random road of the
-    # block, then a point in that road's second half.
-    box_seg = jnp.maximum(roads[jnp.arange(nb), _road_pick(k_box_road, road_ok)], 0)
+    # a random road of the block, the rightmost lane half of the time (never on a ramp's road_2),
+    # else one of the others, then a point in that road's second half.
+    box_col = _road_pick(k_box_road, road_ok)
+    box_seg = jnp.maximum(roads[jnp.arange(nb), box_col], 0)
     box_lanes = road.num_lanes[box_seg]
     k_lane_side, k_lane_idx = jax.random.split(k_lane)
     other_lane = jax.random.randint(k_lane_idx, (nb,), 0, jnp.maximum(box_lanes - 1, 1))
-    scene_lane = jnp.where(jax.random.uniform(k_lane_side, (nb,)) < 0.5, box_lanes - 1, other_lane)
+    # As for the taper, MetaDrive never takes the rightmost lane of a ramp's road_2.
+    rightmost = (jax.random.uniform(k_lane_side, (nb,)) < 0.5) & ~(is_ramp & (box_col == 1))
+    scene_lane = jnp.where(rightmost, box_lanes - 1, other_lane)
     box_s = jax.random.uniform(k_s, (nb,), minval=0.5, maxval=1.0) * road.length[box_seg]
     box_d = _lane_centre(road, box_seg, scene_lane)
     box_xy, box_heading = frenet_to_world(road, box_seg, box_s, box_d)
