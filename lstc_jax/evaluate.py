@@ -80,6 +80,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--plot", type=Path, help="trajectory figure (PNG) of episodes on one map")
     p.add_argument("--plot-episodes", type=_positive, default=10)
     p.add_argument("--export-policy", type=Path, metavar="PATH", help="write the portable policy")
+    p.add_argument("--skip-evaluation", action="store_true",
+                   help="write no table: only the GIF, plot or export asked for (so an export "
+                        "leaves the run's evaluation files as they are)")
     return p
 
 
@@ -128,19 +131,21 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ValueError as error:
         print(f"error: {error}", file=sys.stderr)
         return 2
-    out = args.out or args.checkpoint
-    out.mkdir(parents=True, exist_ok=True)
     key = jax.random.key(args.seed)
-    results = trainer.evaluate(state.params, key, env_params, args.groups * args.episodes,
-                               args.max_steps, args.policy)
-    stats = group_statistics(results, args.groups)
     title = f"{static.algo} on {spec.name}, {maps_name}, {args.policy} policy"
-    table = markdown_table(stats, title, args.groups, args.episodes)
-    print(table)
-    stem = eval_file_stem(maps_name, args.policy)
-    (out / f"{stem}.md").write_text(table)
-    (out / f"{stem}.json").write_text(json.dumps({"title": title, "statistics": stats}, indent=2))
-    print(f"wrote {out / (stem + '.md')}")
+    if not args.skip_evaluation:
+        out = args.out or args.checkpoint
+        out.mkdir(parents=True, exist_ok=True)
+        results = trainer.evaluate(state.params, key, env_params, args.groups * args.episodes,
+                                   args.max_steps, args.policy)
+        stats = group_statistics(results, args.groups)
+        table = markdown_table(stats, title, args.groups, args.episodes)
+        print(table)
+        stem = eval_file_stem(maps_name, args.policy)
+        (out / f"{stem}.md").write_text(table)
+        (out / f"{stem}.json").write_text(json.dumps({"title": title, "statistics": stats},
+                                                     indent=2))
+        print(f"wrote {out / (stem + '.md')}")
 
     networks = trainer.networks
 

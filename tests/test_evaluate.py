@@ -41,6 +41,15 @@ def test_evaluate_writes_markdown_and_exports_the_policy(run_dir, tmp_path):
     np.testing.assert_allclose(NumpyPolicy.load(policy_path).act(obs), expected, atol=2e-5)
 
 
+def test_export_alone_leaves_the_evaluation_files_alone(run_dir, tmp_path):
+    policy_path = tmp_path / "policy.npz"
+    before = sorted(p.name for p in run_dir.iterdir())
+    assert evaluate.main(["--checkpoint", str(run_dir), "--skip-evaluation",
+                          "--export-policy", str(policy_path)]) == 0
+    assert policy_path.is_file()
+    assert sorted(p.name for p in run_dir.iterdir()) == before  # no table written into the run
+
+
 def test_evaluate_refuses_bad_input(run_dir, tmp_path, capsys):
     assert evaluate.main(["--checkpoint", str(tmp_path)]) == 2
     assert "no checkpoint.msgpack" in capsys.readouterr().err
