@@ -20,7 +20,8 @@ from env_fixtures import shapely_box, shapely_circle
 from envs.safedrive import controllers, generator, junctions
 from envs.safedrive import traffic as tr
 from envs.safedrive.geometry import boxes_overlap
-from envs.safedrive.road import NO_CONFLICT, SEG_RAMP, lane_successors, world_to_frenet
+from envs.safedrive.road import (NO_CONFLICT, SEG_RAMP, frenet_to_world, lane_successors,
+                                 world_to_frenet)
 from envs.safedrive import road as road_mod
 from envs.safedrive.types import EnvConfig, road_of, road_view
 
@@ -313,6 +314,48 @@ def test_ramp_car_merges_before_its_lane_ends():
     assert valid[after] and seg[after] == int(road.successors[accel_seg, 0])
     assert d[after] <= n_main * float(road.lane_width[accel_seg])  # on a main-road lane
     assert not valid[-1]  # and it left the map at the end
+
+
+def test_a_car_never_waits_for_the_ego_queued_behind_it():
+    """A car near the end of a roundabout lane, the standing ego 2 m behind its rear in the same
+    lane: the car drives on into its next junction lane exactly as with no ego at all. (The
+    reservation used to hold a car for an ego behind it wherever the ego's lane counted as in
+    the way of the car's request; the ego then pressed against its rear for hundreds of steps.)"""
+    env = SCENARIO_ENVS["roundabout"]
+    p = env.make_params(traffic_density=0.0, accident_prob=0.0)
+    state, _ = env.reset(jax.random.key(3), p)
+    state = env.with_road(state, p)
+    road = state.road
+    first, length = np.asarray(road.junction_first), np.asarray(road.length)
+    cases = [(seg, lane) for seg in np.flatnonzero((first >= 0) & (length > 14.0))
+             for lane in range(int(road.num_lanes[seg]))]
+    assert len(cases) >= 6
+    segs, lanes = (jnp.asarray(np.array(c, np.int32)) for c in zip(*cases))
+
+    def travelled(seg, lane, with_ego):
+        w = road.lane_width[seg]
+        car_s, d = road.length[seg] - 5.0, (lane + 0.5) * w
+        t = state.traffic
+        t = t.replace(seg=t.seg.at[0].set(seg), s=t.s.at[0].set(car_s), d=t.d.at[0].set(d),
+                      target_lane=t.target_lane.at[0].set(lane), valid=t.valid.at[0].set(True),
+                      active=t.active.at[0].set(True), speed=t.speed.at[0].set(0.0))
+        ego_s = car_s - 0.5 * t.spec.length[0] - 2.0 - 2.25
+        ego_xy, _ = frenet_to_world(road, seg, ego_s, d)
+        ego_xy = jnp.where(with_ego, ego_xy, FAR_AWAY)
+        ego_frenet = world_to_frenet(road, ego_xy)
+
+        def step(cars, i):
+            cars = tr.step_traffic(cars, state.objects, road, jnp.int32(10_000),
+                                   jnp.where(with_ego, seg, -1), ego_s, d, ego_frenet,
+                                   jnp.float32(0), jnp.float32(4.5), jnp.float32(2.0),
+                                   p.traffic_speed_kmh, p.dynamics, i, junctions=True)
+            return cars, cars.speed[0] * p.dynamics.dt
+        return jnp.sum(jax.lax.scan(step, t, jnp.arange(30))[1])
+
+    run = jax.jit(jax.vmap(travelled, in_axes=(0, 0, None)))
+    alone, queued = np.asarray(run(segs, lanes, False)), np.asarray(run(segs, lanes, True))
+    assert (alone > 2.0).all()
+    np.testing.assert_allclose(queued, alone, rtol=1e-5, atol=1e-4)
 
 
 # ------------------------------------------------------------------ reset on every block

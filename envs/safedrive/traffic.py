@@ -43,7 +43,8 @@ its way goes first; a car too close to stop is committed and goes. Cars never ch
 inside a junction or within ``LOOK_AHEAD`` of one, so a car holds one lane all through. Traffic
 also stops for the ego standing in its lane on its current segment (junction segments overlap,
 so the ego's own localisation may name another), except a car the ego has just run into
-(``pushed_by_ego``), which drives on as MetaDrive's would.
+(``pushed_by_ego``), which drives on as MetaDrive's would. An ego queued behind a car in the
+car's lane is never in that car's way.
 
 Deviation from MetaDrive: traffic cars are lane followers in Frenet coordinates, not PID-steered
 bicycle models; junction right of way is a lane reservation (nearest request first), not
@@ -403,11 +404,17 @@ def _junction_rules(road, plan, traffic, own_pos, dist_to_next, occupied, reques
     ego_lane_id = jnp.where((ego_seg >= 0) & (ego_first >= 0), ego_first + ego_lane, -1)
     rear_s = traffic.s - half_length / plan.scale[:, 1]
     brake = jnp.maximum(brake, 0.5)
+    # An ego queued behind a car in its lane is never in that car's way (cars behind one another
+    # are left to the lane logic, as ``follows`` does for two cars): a car that waited for it
+    # stood before its junction lane with the ego pressed against its rear for good.
+    ego_s_here, ego_d_here = ego_frenet[0][traffic.seg], ego_frenet[1][traffic.seg]
+    ego_behind = ((jnp.abs(ego_d_here - traffic.d) < 0.5 * lane_width)
+                  & (ego_s_here < traffic.s) & (ego_s_here > traffic.s - LOOK_AHEAD))
     wait = junction_wait(
         road, occupied[sel], request[sel], rear_s[sel],
         dist_to_next[sel], half_length[sel], traffic.speed[sel], brake[sel],
         follows[sel][:, sel], ego_lane_id, ego_s - 0.5 * ego_length,
-        follows[sel, -1] | traffic.pushed_by_ego[sel])  # the ego is the last obstacle
+        follows[sel, -1] | (traffic.pushed_by_ego | ego_behind)[sel])  # the ego: last obstacle
     # Back to slots, +inf off the selection: a one-hot min (cheaper than a scatter).
     wait = jnp.min(jnp.where(chosen, wait[None, :], jnp.inf), axis=1)
     left_out = (request >= 0) & ~jnp.any(chosen, axis=1)
