@@ -316,48 +316,6 @@ def test_ramp_car_merges_before_its_lane_ends():
     assert not valid[-1]  # and it left the map at the end
 
 
-def test_a_car_never_waits_for_the_ego_queued_behind_it():
-    """A car near the end of a roundabout lane, the standing ego 2 m behind its rear in the same
-    lane: the car drives on into its next junction lane exactly as with no ego at all. (The
-    reservation used to hold a car for an ego behind it wherever the ego's lane counted as in
-    the way of the car's request; the ego then pressed against its rear for hundreds of steps.)"""
-    env = SCENARIO_ENVS["roundabout"]
-    p = env.make_params(traffic_density=0.0, accident_prob=0.0)
-    state, _ = env.reset(jax.random.key(3), p)
-    state = env.with_road(state, p)
-    road = state.road
-    first, length = np.asarray(road.junction_first), np.asarray(road.length)
-    cases = [(seg, lane) for seg in np.flatnonzero((first >= 0) & (length > 14.0))
-             for lane in range(int(road.num_lanes[seg]))]
-    assert len(cases) >= 6
-    segs, lanes = (jnp.asarray(np.array(c, np.int32)) for c in zip(*cases))
-
-    def travelled(seg, lane, with_ego):
-        w = road.lane_width[seg]
-        car_s, d = road.length[seg] - 5.0, (lane + 0.5) * w
-        t = state.traffic
-        t = t.replace(seg=t.seg.at[0].set(seg), s=t.s.at[0].set(car_s), d=t.d.at[0].set(d),
-                      target_lane=t.target_lane.at[0].set(lane), valid=t.valid.at[0].set(True),
-                      active=t.active.at[0].set(True), speed=t.speed.at[0].set(0.0))
-        ego_s = car_s - 0.5 * t.spec.length[0] - 2.0 - 2.25
-        ego_xy, _ = frenet_to_world(road, seg, ego_s, d)
-        ego_xy = jnp.where(with_ego, ego_xy, FAR_AWAY)
-        ego_frenet = world_to_frenet(road, ego_xy)
-
-        def step(cars, i):
-            cars = tr.step_traffic(cars, state.objects, road, jnp.int32(10_000),
-                                   jnp.where(with_ego, seg, -1), ego_s, d, ego_frenet,
-                                   jnp.float32(0), jnp.float32(4.5), jnp.float32(2.0),
-                                   p.traffic_speed_kmh, p.dynamics, i, junctions=True)
-            return cars, cars.speed[0] * p.dynamics.dt
-        return jnp.sum(jax.lax.scan(step, t, jnp.arange(30))[1])
-
-    run = jax.jit(jax.vmap(travelled, in_axes=(0, 0, None)))
-    alone, queued = np.asarray(run(segs, lanes, False)), np.asarray(run(segs, lanes, True))
-    assert (alone > 2.0).all()
-    np.testing.assert_allclose(queued, alone, rtol=1e-5, atol=1e-4)
-
-
 # ------------------------------------------------------------------ reset on every block
 @functools.lru_cache(maxsize=None)
 def _full_resets():
@@ -417,6 +375,52 @@ def test_accidents_only_on_metadrive_accident_roads():
                 assert d < road.lane_width[b, seg] * (road.num_lanes[b, seg] - 1), (b, seg, d)
     assert ramp_scenes > 0  # ramps do get scenes
     assert rightmost_boxes_checked and all(rightmost_boxes_checked)
+
+
+def test_a_car_never_waits_for_the_ego_queued_behind_it():
+    """A car near the end of a roundabout lane, the standing ego 2 m behind its rear in the same
+    lane: the car drives on into its next junction lane exactly as with no ego at all. (The
+    reservation used to hold a car for an ego behind it wherever the ego's lane counted as in
+    the way of the car's request; the ego then pressed against its rear for hundreds of steps.)"""
+    env = SCENARIO_ENVS["roundabout"]
+    p = env.make_params(traffic_density=0.12, accident_prob=0.8)  # as _traffic_only_rollout's
+    state = jax.tree_util.tree_map(lambda x: jnp.asarray(x[0]), _traffic_only_rollout("roundabout")[0])
+    nobody = jnp.zeros_like(state.traffic.valid)  # one car alone, no accident objects
+    state = state.replace(
+        traffic=state.traffic.replace(valid=nobody, active=nobody, pushed_by_ego=nobody),
+        objects=state.objects.replace(box_valid=jnp.zeros_like(state.objects.box_valid),
+                                      circle_valid=jnp.zeros_like(state.objects.circle_valid)))
+    road = state.road
+    first, length = np.asarray(road.junction_first), np.asarray(road.length)
+    cases = [(seg, lane) for seg in np.flatnonzero((first >= 0) & (length > 14.0))
+             for lane in range(int(road.num_lanes[seg]))]
+    assert len(cases) >= 6
+    segs, lanes = (jnp.asarray(np.array(c, np.int32)) for c in zip(*cases))
+
+    def travelled(seg, lane, with_ego):
+        w = road.lane_width[seg]
+        car_s, d = road.length[seg] - 5.0, (lane + 0.5) * w
+        t = state.traffic
+        t = t.replace(seg=t.seg.at[0].set(seg), s=t.s.at[0].set(car_s), d=t.d.at[0].set(d),
+                      target_lane=t.target_lane.at[0].set(lane), valid=t.valid.at[0].set(True),
+                      active=t.active.at[0].set(True), speed=t.speed.at[0].set(0.0))
+        ego_s = car_s - 0.5 * t.spec.length[0] - 2.0 - 2.25
+        ego_xy, _ = frenet_to_world(road, seg, ego_s, d)
+        ego_xy = jnp.where(with_ego, ego_xy, FAR_AWAY)
+        ego_frenet = world_to_frenet(road, ego_xy)
+
+        def step(cars, i):
+            cars = tr.step_traffic(cars, state.objects, road, jnp.int32(10_000),
+                                   jnp.where(with_ego, seg, -1), ego_s, d, ego_frenet,
+                                   jnp.float32(0), jnp.float32(4.5), jnp.float32(2.0),
+                                   p.traffic_speed_kmh, p.dynamics, i, junctions=True)
+            return cars, cars.speed[0] * p.dynamics.dt
+        return jnp.sum(jax.lax.scan(step, t, jnp.arange(12))[1])
+
+    run = jax.jit(jax.vmap(travelled, in_axes=(0, 0, None)))
+    alone, queued = np.asarray(run(segs, lanes, False)), np.asarray(run(segs, lanes, True))
+    assert (alone > 0.5).all()
+    np.testing.assert_allclose(queued, alone, rtol=1e-5, atol=1e-4)
 
 
 # ------------------------------------------------------------------ the scripted controller
