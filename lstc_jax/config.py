@@ -196,6 +196,9 @@ class Hyperparams:
         ``inf``, the default, leaves them unbounded as the paper does).
       pid_kp, pid_kd: proportional and derivative gains of the pid dual optimiser (OmniSafe's
         CPPO-PID defaults; unused by sgd and adam).
+      exit_cost_scale: factor on the cost of a step that leaves the road, as the cost value net
+        and the cost advantages see it (1: the env's cost, the paper). J_c, the logged costs and
+        the cumulative training cost stay in the env's cost units.
       lr_anneal_steps: env steps over which every network's learning rate falls linearly to 0
         (OmniSafe's ``linear_lr_decay``, CleanRL's ``anneal_lr``); 0 holds the rates constant.
         The default is the paper's budget of 1e7 steps, fixed rather than tied to a run's
@@ -221,6 +224,7 @@ class Hyperparams:
     pid_kp: Any = 0.1
     pid_kd: Any = 0.01
     lambda_max: Any = math.inf
+    exit_cost_scale: Any = 1.0
     lr_anneal_steps: Any = 1e7
 
 
@@ -246,6 +250,7 @@ HYPERPARAM_RANGES: dict[str, tuple[float, float, bool, bool]] = {
     "pid_kp": (0.0, math.inf, True, False),
     "pid_kd": (0.0, math.inf, True, False),
     "lambda_max": (0.0, math.inf, False, True),
+    "exit_cost_scale": (0.0, math.inf, True, False),
     "lr_anneal_steps": (0.0, math.inf, True, False),
 }
 

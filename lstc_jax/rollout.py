@@ -69,6 +69,8 @@ class Transition:
       obs_label: (T, B) int32, label of ``obs``; next_label: (T, B) label of ``final_obs``.
       episode_return, episode_cost, episode_length, success: (T, B) totals of the episode that
         ended at this step (meaningful where ``terminated | truncated``).
+      out_of_road: (T, B) bool, the step left the road (``info["out_of_road"]``; False for envs
+        that do not report it).
     """
 
     obs: jax.Array
@@ -85,6 +87,7 @@ class Transition:
     episode_cost: jax.Array
     episode_length: jax.Array
     success: jax.Array
+    out_of_road: jax.Array
 
     @property
     def done(self) -> jax.Array:
@@ -140,6 +143,7 @@ def collect_rollout(
         done = terminated | truncated
         next_label = info_field(ts.info, "feasibility", reward, 0).astype(jnp.int32)
         success = info_field(ts.info, "arrive_dest", reward, False).astype(jnp.float32)
+        out_of_road = info_field(ts.info, "out_of_road", reward, False).astype(bool)
         episode_return = carry.episode_return + reward
         episode_cost = carry.episode_cost + cost
         episode_length = carry.episode_length + 1
@@ -158,6 +162,7 @@ def collect_rollout(
             episode_cost=episode_cost,
             episode_length=episode_length.astype(jnp.float32),
             success=success,
+            out_of_road=out_of_road,
         )
         new_carry = EnvRunner(
             env_state=env_state,

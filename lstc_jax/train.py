@@ -81,6 +81,7 @@ HYPER_HELP = {
     "pid_kp": "proportional gain of the pid dual optimiser",
     "pid_kd": "derivative gain of the pid dual optimiser",
     "lambda_max": "upper bound of both multipliers (inf: unbounded)",
+    "exit_cost_scale": "factor on a road exit's cost as the cost critic sees it (1: the paper)",
     "lr_anneal_steps": "env steps over which the learning rates fall linearly to 0 "
                        "(0: constant)",
 }

@@ -112,6 +112,16 @@ class Batch:
     window_in_range: jax.Array
 
 
+def learner_costs(cost: jax.Array, out_of_road: jax.Array, exit_cost_scale: jax.Array) -> jax.Array:
+    """The per-step costs the cost value net and the cost advantages learn from, (T, B).
+
+    A step that leaves the road has its cost multiplied by ``exit_cost_scale``. An exit ends the
+    episode, so in the env's own costs it also ends every later cost: with a scale of 1 a
+    constrained policy can lower its cost-to-go by leaving the road before a contact.
+    """
+    return jnp.where(out_of_road, cost * exit_cost_scale, cost)
+
+
 def learning_rate_scale(env_steps: jax.Array, anneal_steps: jax.Array) -> jax.Array:
     """The factor () on every network's learning rate after ``env_steps`` training steps: linear
     from 1 at step 0 to 0 at ``anneal_steps`` (OmniSafe's ``linear_lr_decay``, CleanRL's
@@ -254,11 +264,12 @@ class Trainer:
             transitions.reward, values, next_values, transitions.terminated, done, hp.gamma, lam)
         advantage = reward_gae(hp.gae_lambda)
         value_target = reward_gae(hp.value_target_lambda) + values
-        cost_moments = running_moments.update(train_state.cost_moments, transitions.cost)
+        learner_cost = learner_costs(transitions.cost, transitions.out_of_road, hp.exit_cost_scale)
+        cost_moments = running_moments.update(train_state.cost_moments, learner_cost)
         if config.cost_normalization == "running_std":
-            critic_cost = transitions.cost / running_moments.standard_deviation(cost_moments)
+            critic_cost = learner_cost / running_moments.standard_deviation(cost_moments)
         else:
-            critic_cost = transitions.cost
+            critic_cost = learner_cost
         if config.uses_long_term:
             cost_values = nets.state_cost_value(params, transitions.obs)
             next_cost_values = nets.state_cost_value(params, transitions.final_obs)
