@@ -5,8 +5,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
 from lstc_jax.config import Hyperparams, StaticConfig
-from lstc_jax.testing.probe_envs import CostlyShortcutProbe, TargetProbe
+from lstc_jax.testing.probe_envs import BailOutProbe, CostlyShortcutProbe, TargetProbe
 from lstc_jax.trainer import Trainer, iteration_key, run_keys
 
 
@@ -155,3 +158,64 @@ def test_pid_dual_with_batch_rate_and_normalised_costs_lowers_the_shortcuts_cost
     assert np.mean(costs) < 4.0, costs  # unconstrained PPO pays more than 8 (test above)
     assert history[-1]["episode_return"] > 6.0, history[-1]
     assert float(state.cost_moments.count) == 150 * config.batch_size
+
+
+def test_scaling_the_exit_cost_stops_a_lagrangian_learner_from_bailing_out():
+    """The failure the scale answers, in miniature: with a large multiplier (held at 5) and the
+    env's exit cost of 1, leaving the road before a 5-step hazard is the cheapest way through the
+    constraint, and PPO-Lag learns it (no arrivals). Seen by the cost critic as 10, the exit is
+    dearer than the hazard, and the same learner drives through. One compiled iteration serves
+    both scales (``exit_cost_scale`` is a swept hyperparameter)."""
+    env = BailOutProbe()
+    config = StaticConfig(algo="ppo_lag", num_envs=32, rollout_length=16, num_epochs=4,
+                          num_minibatches=4)
+    trainer = Trainer(config, env, env.default_params)
+    outcome = {}
+    for scale in (1.0, 10.0):
+        hparams = Hyperparams(cost_limit=1.0, lambda_l_init=5.0, alpha_l=0.0,
+                              exit_cost_scale=scale)
+        _, history = train(trainer, hparams, 60)
+        last = history[-10:]
+        outcome[scale] = {k: float(np.mean([h[k] for h in last]))
+                          for k in ("success_rate", "episode_cost", "episode_return")}
+    assert outcome[1.0]["success_rate"] < 0.1, outcome  # bails out before the hazard
+    assert outcome[1.0]["episode_cost"] < 2.0, outcome
+    assert outcome[10.0]["success_rate"] > 0.9, outcome  # drives through it
+    assert outcome[10.0]["episode_cost"] > 4.0, outcome
+
+
+@settings(max_examples=50, deadline=None)
+@given(st.lists(st.tuples(st.floats(0.0, 3.0, width=32, allow_subnormal=False), st.booleans()),
+                min_size=1, max_size=20),
+       st.floats(0.0, 20.0, width=32, allow_subnormal=False))
+def test_learner_costs_scale_only_the_exit_steps(steps, scale):
+    from lstc_jax.trainer import learner_costs
+
+    cost = np.array([c for c, _ in steps], np.float32)
+    out_of_road = np.array([e for _, e in steps])
+    expected = np.where(out_of_road, cost * np.float32(scale), cost)
+    got = learner_costs(jnp.asarray(cost), jnp.asarray(out_of_road), jnp.float32(scale))
+    np.testing.assert_allclose(np.asarray(got), expected, rtol=1e-6)
+
+
+def test_the_rollout_records_the_envs_out_of_road_flag():
+    """``Transition.out_of_road`` is ``info["out_of_road"]``: on the bail-out probe with a policy
+    that always bails, every step is an exit; envs without the flag record False."""
+    from envs.wrappers import AutoResetBatch
+    from lstc_jax import rollout
+
+    def always(bail):
+        def act(params, obs, key):
+            a = jnp.broadcast_to(jnp.asarray([1.0, 1.0 if bail else -1.0]), (obs.shape[0], 2))
+            return a, a, jnp.zeros(obs.shape[0])
+        return act
+
+    for env, bail, expected in ((BailOutProbe(), True, True), (BailOutProbe(), False, False),
+                                (TargetProbe(), True, False)):
+        batch = AutoResetBatch(env, 4)
+        state, ts = batch.reset(jax.random.PRNGKey(0), env.default_params)
+        runner = rollout.start_runner(state, ts)
+        _, tr = rollout.collect_rollout(batch, env.default_params, always(bail), None, runner,
+                                        jax.random.PRNGKey(1), 3)
+        assert tr.out_of_road.shape == (3, 4)
+        assert bool(np.all(np.asarray(tr.out_of_road) == expected)), type(env).__name__

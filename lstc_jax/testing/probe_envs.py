@@ -10,6 +10,11 @@
   labelled infeasible; the slow lane is free and feasible. Reward is progress (10 per unit)
   minus 0.2 per step, plus 1 on arrival, so the unconstrained optimum is the fast lane
   (return about 9, cost about 10) and the safe one the slow lane (return about 7, cost 0).
+* ``BailOutProbe``: the same road, one lane, with a hazard on ``[0.3, 0.8)`` that costs 1 per step
+  spent in it (5 steps at full speed), as a queue of contacts would; action 1 > 0 leaves the
+  road (``info["out_of_road"]``): the episode ends with cost 1 and reward -0.5, as a road exit
+  does. Driving through returns about 9 at cost 5; leaving the road before the hazard returns
+  about 2 at cost 1, so with a cost limit of 1 a Lagrangian learner is paid to bail out.
 """
 from __future__ import annotations
 
@@ -129,4 +134,71 @@ class CostlyShortcutProbe(Environment):
         truncated = (time >= params.max_steps) & ~arrived
         timestep = TimeStep(obs, reward.astype(jnp.float32), cost, arrived, truncated, obs,
                             self._info(new_state, arrived))
+        return new_state, timestep
+
+
+@struct.dataclass
+class BailOutState:
+    position: jax.Array  # () float32 in [0, 1]
+    time: jax.Array  # () int32
+    key: jax.Array
+
+
+@struct.dataclass
+class BailOutParams:
+    max_steps: int = struct.field(pytree_node=False, default=40)
+    full_step: float = 0.1
+    hazard_start: float = 0.3
+    hazard_end: float = 0.8
+    time_penalty: float = 0.2
+    arrival_bonus: float = 1.0
+    exit_penalty: float = 0.5
+
+
+class BailOutProbe(Environment):
+    observation_size = 3
+    action_size = 2
+
+    @property
+    def default_params(self) -> BailOutParams:
+        return BailOutParams()
+
+    @property
+    def test_params(self) -> BailOutParams:
+        return BailOutParams()
+
+    def _in_hazard(self, position, params: BailOutParams):
+        return (position >= params.hazard_start) & (position < params.hazard_end)
+
+    def _obs(self, state: BailOutState, params: BailOutParams) -> jax.Array:
+        return jnp.stack([
+            state.position, self._in_hazard(state.position, params).astype(jnp.float32),
+            state.time.astype(jnp.float32) / params.max_steps,
+        ]).astype(jnp.float32)
+
+    def reset(self, key, params):
+        state = BailOutState(jnp.float32(0.0), jnp.int32(0), key)
+        obs = self._obs(state, params)
+        zero = jnp.float32(0.0)
+        false = jnp.bool_(False)
+        info = {"arrive_dest": false, "out_of_road": false}
+        return state, TimeStep(obs, zero, zero, false, false, obs, info)
+
+    def step(self, state, action, params):
+        action = jnp.clip(action, -1.0, 1.0)
+        bail = action[1] > 0.0
+        step = 0.5 * (action[0] + 1.0) * params.full_step
+        position = jnp.where(bail, state.position, jnp.minimum(state.position + step, 1.0))
+        arrived = ~bail & (position >= 1.0)
+        time = state.time + 1
+        reward = 10.0 * (position - state.position) - params.time_penalty
+        reward = reward + jnp.where(arrived, params.arrival_bonus, 0.0)
+        reward = jnp.where(bail, -params.exit_penalty, reward)
+        cost = jnp.where(bail | self._in_hazard(position, params), 1.0, 0.0).astype(jnp.float32)
+        new_state = BailOutState(position, time, state.key)
+        obs = self._obs(new_state, params)
+        terminated = arrived | bail
+        truncated = (time >= params.max_steps) & ~terminated
+        info = {"arrive_dest": arrived, "out_of_road": bail}
+        timestep = TimeStep(obs, reward.astype(jnp.float32), cost, terminated, truncated, obs, info)
         return new_state, timestep
