@@ -58,6 +58,9 @@ VARIANTS = {
                     "an option, not a revert: a road exit costs the cost critic 5 instead of 1"),
     "exit_cost_10": (["--exit-cost-scale", "10"],
                      "an option, not a revert: a road exit costs the cost critic 10 instead of 1"),
+    "exit_cost_10_lambda_s_2": (["--exit-cost-scale", "10", "--lambda-s-init", "2"],
+                                "options, not reverts: a road exit costs the cost critic 10, and "
+                                "lambda_s is held at 2 instead of 0.5"),
     "paper": (["--alpha-s", "0.01", "--cost-limit", "1", "--dual-optimizer", "sgd",
                "--penalty-scale", "none", "--value-target-lambda", "0", "--validation-margin",
                "0"], "all of them: the paper as printed, with the last release's b = 1"),
