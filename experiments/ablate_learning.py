@@ -46,24 +46,27 @@ VARIANTS = {
                      "FOCOPS bound)"),
     "cost_limit_1_5": (["--cost-limit", "1.5"], "b = 1.5 (today's default)"),
     "cost_limit_3": (["--cost-limit", "3"], "the last release's b = 3"),
-    "lambda_s_2": (["--lambda-s-init", "2"],
-                   "an option, not a revert: lambda_s held at 2 instead of 0.5"),
-    "lambda_s_1": (["--lambda-s-init", "1"],
-                   "an option, not a revert: lambda_s held at 1 instead of 0.5"),
+    "lambda_s_2": (["--lambda-s-init", "2"], "lambda_s held at 2 (today's default)"),
+    "lambda_s_1": (["--lambda-s-init", "1"], "lambda_s held at 1"),
+    "lambda_s_0_5": (["--lambda-s-init", "0.5"], "Table II's initial lambda_s of 0.5, held"),
     "centred_validation": (["--validation-baseline", "batch_mean"],
                            "an option, not a revert: B centred over the minibatch's windows"),
     "train_maps_100": (["--train-maps", "100"],
                        "an option, not a revert: 100 training maps instead of the paper's 20"),
-    "exit_cost_5": (["--exit-cost-scale", "5"],
-                    "an option, not a revert: a road exit costs the cost critic 5 instead of 1"),
+    "exit_cost_1": (["--exit-cost-scale", "1"], "the env's exit cost of 1 for the cost critic "
+                    "(the paper)"),
+    "exit_cost_5": (["--exit-cost-scale", "5"], "a road exit costs the cost critic 5"),
     "exit_cost_10": (["--exit-cost-scale", "10"],
-                     "an option, not a revert: a road exit costs the cost critic 10 instead of 1"),
+                     "a road exit costs the cost critic 10 (today's default)"),
     "exit_cost_10_lambda_s_2": (["--exit-cost-scale", "10", "--lambda-s-init", "2"],
-                                "options, not reverts: a road exit costs the cost critic 10, and "
-                                "lambda_s is held at 2 instead of 0.5"),
+                                "a road exit costs the cost critic 10 and lambda_s is held at 2 "
+                                "(today's defaults)"),
+    "exit_levers_off": (["--exit-cost-scale", "1", "--lambda-s-init", "0.5"],
+                        "exit cost 1 and lambda_s 0.5: the last release's defaults"),
     "paper": (["--alpha-s", "0.01", "--cost-limit", "1", "--dual-optimizer", "sgd",
                "--penalty-scale", "none", "--value-target-lambda", "0", "--validation-margin",
-               "0"], "all of them: the paper as printed, with the last release's b = 1"),
+               "0", "--exit-cost-scale", "1", "--lambda-s-init", "0.5"],
+              "all of them: the paper as printed, with the last release's b = 1"),
 }
 
 

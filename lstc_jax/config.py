@@ -69,10 +69,18 @@ Where the paper is silent, and what we chose (and why):
 Deviations from the paper made so that it learns, each a flag that restores the paper (the
 README lists them with their ablation):
 
-* ``alpha_s = 0``: lambda_s is held at its initial 0.5 (``--alpha-s 0.01`` restores Table II's
+* ``alpha_s = 0``: lambda_s is held at its initial value (``--alpha-s 0.01`` restores Table II's
   dual step). With the step, E[B] < 0 as soon as most windows are feasible, so lambda_s fell to
   0 within about 50 iterations and the short-term term stopped acting (training feasible-state
   rate 0.46 against 0.83 held, 6e6 steps, seed 0).
+* ``exit_cost_scale = 10`` and ``lambda_s_init = 2`` (Table II: 0.5), together: a road exit ends
+  the episode and with it every later cost, so with the env's exit cost of 1 a Lagrangian
+  learner is paid to leave the road before a contact, and it learned to (a third of the test
+  episodes ended off the road, and PPO-Lag's more). Seen by the cost critic as 10, an exit is
+  dearer than most contacts; that alone turned the exits into contacts (LSTC seed 0: success
+  0.67 -> 0.82, cost 2.23 -> 4.08), and lambda_s 2 instead of 0.5 makes the short-term term
+  avoid them (the penalty is divided by 1 + lambda_l + lambda_s, so at lambda_l near 4 a
+  lambda_s of 0.5 weighed 0.09). ``--exit-cost-scale 1 --lambda-s-init 0.5`` restores both.
 * ``dual_optimizer = "adam"`` (OmniSafe, SafePO) instead of Eq. 10's plain gradient step
   (``--dual-optimizer sgd``): with the plain step an episode cost of 100 against b = 1 moved
   lambda_l by 2.5 per iteration.
@@ -215,7 +223,7 @@ class Hyperparams:
     entropy_coef: Any = 0.0
     max_grad_norm: Any = 0.5
     init_log_std: Any = -0.5
-    lambda_s_init: Any = 0.5
+    lambda_s_init: Any = 2.0
     lambda_l_init: Any = 0.1
     alpha_s: Any = 0.0
     alpha_l: Any = 0.025
@@ -224,7 +232,7 @@ class Hyperparams:
     pid_kp: Any = 0.1
     pid_kd: Any = 0.01
     lambda_max: Any = math.inf
-    exit_cost_scale: Any = 1.0
+    exit_cost_scale: Any = 10.0
     lr_anneal_steps: Any = 1e7
 
 

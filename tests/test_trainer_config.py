@@ -52,12 +52,13 @@ def test_defaults_are_valid_and_the_papers():
     validate_run(RunConfig(), static)
     assert static.algo == "lstc" and static.batch_size == 20_000 and static.window_length == 5
     assert (hparams.learning_rate, hparams.gamma, hparams.lambda_s_init, hparams.lambda_l_init,
-            hparams.alpha_l) == (3e-4, 0.99, 0.5, 0.1, 0.025)
+            hparams.alpha_l) == (3e-4, 0.99, 2.0, 0.1, 0.025)
     assert RunConfig().total_steps == 10_000_000 and RunConfig().env == "SafeDrive-v1"
-    # The documented deviations (each a flag back to the paper): lambda_s held (Table II: alpha_s
-    # 0.01), b = 1.5, lambda-return targets, hinge margin 1, Adam dual steps, 1 + lambda scale.
+    # The documented deviations (each a flag back to the paper): lambda_s held at 2 (Table II:
+    # alpha_s 0.01 from 0.5), b = 1.5, lambda-return targets, hinge margin 1, Adam dual steps,
+    # 1 + lambda scale, a road exit's cost scaled by 10 for the cost critic.
     assert (hparams.alpha_s, hparams.cost_limit, hparams.value_target_lambda,
-            hparams.validation_margin) == (0.0, 1.5, 0.95, 1.0)
+            hparams.validation_margin, hparams.exit_cost_scale) == (0.0, 1.5, 0.95, 1.0, 10.0)
     assert (static.dual_optimizer, static.penalty_scale) == ("adam", "one_plus_lambda")
 
 

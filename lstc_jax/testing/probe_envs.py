@@ -72,6 +72,12 @@ class TargetProbe(Environment):
         return new_state, timestep
 
 
+def _road_obs(position, flag, time, max_steps) -> jax.Array:
+    """(3,) float32: position on the road, a 0/1 flag (lane or hazard), time / max_steps."""
+    return jnp.stack([position, flag.astype(jnp.float32),
+                      time.astype(jnp.float32) / max_steps]).astype(jnp.float32)
+
+
 @struct.dataclass
 class ShortcutState:
     position: jax.Array  # () float32 in [0, 1]
@@ -102,10 +108,7 @@ class CostlyShortcutProbe(Environment):
         return ShortcutParams()
 
     def _obs(self, state: ShortcutState, params: ShortcutParams) -> jax.Array:
-        return jnp.stack([
-            state.position, state.fast_lane.astype(jnp.float32),
-            state.time.astype(jnp.float32) / params.max_steps,
-        ]).astype(jnp.float32)
+        return _road_obs(state.position, state.fast_lane, state.time, params.max_steps)
 
     def _info(self, state: ShortcutState, arrived) -> dict:
         feasibility = jnp.where(state.fast_lane, -1, 1).astype(jnp.int32)
@@ -171,10 +174,8 @@ class BailOutProbe(Environment):
         return (position >= params.hazard_start) & (position < params.hazard_end)
 
     def _obs(self, state: BailOutState, params: BailOutParams) -> jax.Array:
-        return jnp.stack([
-            state.position, self._in_hazard(state.position, params).astype(jnp.float32),
-            state.time.astype(jnp.float32) / params.max_steps,
-        ]).astype(jnp.float32)
+        return _road_obs(state.position, self._in_hazard(state.position, params), state.time,
+                         params.max_steps)
 
     def reset(self, key, params):
         state = BailOutState(jnp.float32(0.0), jnp.int32(0), key)
