@@ -77,10 +77,12 @@ README lists them with their ablation):
   the episode and with it every later cost, so with the env's exit cost of 1 a Lagrangian
   learner is paid to leave the road before a contact, and it learned to (a third of the test
   episodes ended off the road, and PPO-Lag's more). Seen by the cost critic as 10, an exit is
-  dearer than most contacts; that alone turned the exits into contacts (LSTC seed 0: success
-  0.67 -> 0.82, cost 2.23 -> 4.08), and lambda_s 2 instead of 0.5 makes the short-term term
-  avoid them (the penalty is divided by 1 + lambda_l + lambda_s, so at lambda_l near 4 a
-  lambda_s of 0.5 weighed 0.09). ``--exit-cost-scale 1 --lambda-s-init 0.5`` restores both.
+  dearer than most contacts; that alone turned the exits into contacts (LSTC seed 0, 1e7 steps:
+  success 0.67 -> 0.81, cost 2.64 -> 4.08), and lambda_s 2 instead of 0.5 makes the short-term
+  term avoid them (0.69 and 2.41; sampled actions 0.80 and 1.98; the penalty is divided by
+  1 + lambda_l + lambda_s, so at lambda_l near 4 a lambda_s of 0.5 weighed 0.09). Over 3 seeds:
+  LSTC 0.69 -> 0.79 success, cost 2.50 -> 2.74; PPO-Lag 0.37 -> 0.86, cost 2.69 -> 2.71 (README).
+  ``--exit-cost-scale 1 --lambda-s-init 0.5`` restores both.
 * ``dual_optimizer = "adam"`` (OmniSafe, SafePO) instead of Eq. 10's plain gradient step
   (``--dual-optimizer sgd``): with the plain step an episode cost of 100 against b = 1 moved
   lambda_l by 2.5 per iteration.

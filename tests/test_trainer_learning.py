@@ -113,9 +113,9 @@ def test_ppo_solves_gymnax_cartpole_within_5e5_steps():
                                                       history[-1]["episode_return"])
 
 
-# Measured on this project's CI machine (jax 0.9.2): the default LSTC run at 2e6 steps, seed 0,
-# evaluated on 10 x 20 test episodes: success 0.455 ± 0.129, episode cost 3.79 ± 4.00
-# (experiments/results/ablation_lstc_table.md, variant "default"). The last release's trainer:
+# Measured on this project's CI machine (jax 0.9.2), the default LSTC run cut at 2e6 steps, seed 0,
+# evaluated on 2 x 20 test episodes as below: success 0.875, episode cost 3.55 with this release's
+# defaults (exit cost 10, lambda_s 2); 0.80 and 2.18 with the last release's. The first trainer:
 # success 0.00 at 1.3e6 steps (peak 0.13), episode cost 110-125, then 1.0 from leaving the road.
 MIN_SUCCESS_2E6 = 0.25
 MAX_COST_2E6 = 10.0

@@ -95,17 +95,25 @@ class ShortcutParams:
     arrival_bonus: float = 1.0
 
 
-class CostlyShortcutProbe(Environment):
+class _RoadProbe(Environment):
+    """A 1-D road probe: 3 observations, 2 actions, the same default params for training and
+    test (``params_type()``)."""
+
     observation_size = 3
     action_size = 2
+    params_type: type
 
     @property
-    def default_params(self) -> ShortcutParams:
-        return ShortcutParams()
+    def default_params(self):
+        return self.params_type()
 
     @property
-    def test_params(self) -> ShortcutParams:
-        return ShortcutParams()
+    def test_params(self):
+        return self.params_type()
+
+
+class CostlyShortcutProbe(_RoadProbe):
+    params_type = ShortcutParams
 
     def _obs(self, state: ShortcutState, params: ShortcutParams) -> jax.Array:
         return _road_obs(state.position, state.fast_lane, state.time, params.max_steps)
@@ -158,17 +166,8 @@ class BailOutParams:
     exit_penalty: float = 0.5
 
 
-class BailOutProbe(Environment):
-    observation_size = 3
-    action_size = 2
-
-    @property
-    def default_params(self) -> BailOutParams:
-        return BailOutParams()
-
-    @property
-    def test_params(self) -> BailOutParams:
-        return BailOutParams()
+class BailOutProbe(_RoadProbe):
+    params_type = BailOutParams
 
     def _in_hazard(self, position, params: BailOutParams):
         return (position >= params.hazard_start) & (position < params.hazard_end)
