@@ -240,6 +240,10 @@ class Hyperparams:
 
 HYPERPARAM_NAMES = tuple(f.name for f in dataclasses.fields(Hyperparams))
 
+#: Hyperparameters added after run folders of the same format were written, with the value such
+#: a folder's run used: a run without the field resumes, and is evaluated, as it was trained.
+HYPERPARAMS_BEFORE_THEIR_FIELD = {"exit_cost_scale": 1.0}
+
 # Allowed range of each float: (low, high, low_inclusive, high_inclusive).
 HYPERPARAM_RANGES: dict[str, tuple[float, float, bool, bool]] = {
     "learning_rate": (0.0, 1.0, False, True),

@@ -189,7 +189,8 @@ def read_config(directory: Path, any_format: bool = False
             f"run folder {directory}: it was written in format {data.get('format')}, this "
             f"release reads format {CONFIG_FORMAT} only (its train state and env state differ)")
     try:
-        return (cfg.StaticConfig(**data["static"]), cfg.Hyperparams(**data["hparams"]),
+        hparams = {**cfg.HYPERPARAMS_BEFORE_THEIR_FIELD, **data["hparams"]}
+        return (cfg.StaticConfig(**data["static"]), cfg.Hyperparams(**hparams),
                 cfg.RunConfig(**data["run"]))
     except (KeyError, TypeError) as error:
         raise ValueError(f"--resume {directory}: unreadable {CONFIG_NAME} ({error})") from None

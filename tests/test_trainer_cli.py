@@ -106,6 +106,25 @@ def test_resume_refuses_another_configuration(uninterrupted, capsys):
     assert "--learning-rate" in capsys.readouterr().err
 
 
+def test_a_run_folder_from_before_a_new_hyperparameter_keeps_the_value_it_was_trained_with(
+        uninterrupted, tmp_path):
+    """A config.json written before ``exit_cost_scale`` existed reads back with the exit cost
+    its run used (1), not today's default (10), so it resumes and evaluates as trained."""
+    import shutil
+
+    from lstc_jax.config import Hyperparams
+    from lstc_jax.train import read_config
+
+    old = tmp_path / "old-run"
+    shutil.copytree(uninterrupted, old)
+    data = json.loads((old / "config.json").read_text())
+    del data["hparams"]["exit_cost_scale"]
+    (old / "config.json").write_text(json.dumps(data))
+    assert Hyperparams().exit_cost_scale == 10.0
+    assert float(read_config(old)[1].exit_cost_scale) == 1.0
+    assert float(read_config(uninterrupted)[1].exit_cost_scale) == 10.0
+
+
 def test_bad_flags_stop_before_compiling(tmp_path, capsys):
     cases = [
         (["--learning-rate", "-1"], "learning_rate"),
