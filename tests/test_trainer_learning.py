@@ -170,11 +170,17 @@ def test_scaling_the_exit_cost_stops_a_lagrangian_learner_from_bailing_out():
     config = StaticConfig(algo="ppo_lag", num_envs=32, rollout_length=16, num_epochs=4,
                           num_minibatches=4)
     trainer = Trainer(config, env, env.default_params)
+    step = jax.jit(trainer.iteration_impl)
+    init_key, loop_key = run_keys(0)
     outcome = {}
     for scale in (1.0, 10.0):
         hparams = Hyperparams(cost_limit=1.0, lambda_l_init=5.0, alpha_l=0.0,
                               exit_cost_scale=scale)
-        _, history = train(trainer, hparams, 60)
+        state = trainer.init(init_key, hparams)
+        history = []
+        for i in range(50):
+            state, metrics = step(state, iteration_key(loop_key, i), trainer.env_params)
+            history.append(jax.device_get(metrics))
         last = history[-10:]
         outcome[scale] = {k: float(np.mean([h[k] for h in last]))
                           for k in ("success_rate", "episode_cost", "episode_return")}
@@ -204,18 +210,17 @@ def test_the_rollout_records_the_envs_out_of_road_flag():
     from envs.wrappers import AutoResetBatch
     from lstc_jax import rollout
 
-    def always(bail):
-        def act(params, obs, key):
-            a = jnp.broadcast_to(jnp.asarray([1.0, 1.0 if bail else -1.0]), (obs.shape[0], 2))
-            return a, a, jnp.zeros(obs.shape[0])
-        return act
+    def act(bail, obs, key):  # full speed; leaves the road where bail > 0
+        a = jnp.stack([jnp.ones(obs.shape[0]), jnp.broadcast_to(bail, obs.shape[:1])], axis=1)
+        return a, a, jnp.zeros(obs.shape[0])
 
-    for env, bail, expected in ((BailOutProbe(), True, True), (BailOutProbe(), False, False),
-                                (TargetProbe(), True, False)):
+    bail_out, target = BailOutProbe(), TargetProbe()
+    for env, bail, expected in ((bail_out, 1.0, True), (bail_out, -1.0, False),
+                                (target, 1.0, False)):
         batch = AutoResetBatch(env, 4)
         state, ts = batch.reset(jax.random.PRNGKey(0), env.default_params)
         runner = rollout.start_runner(state, ts)
-        _, tr = rollout.collect_rollout(batch, env.default_params, always(bail), None, runner,
-                                        jax.random.PRNGKey(1), 3)
+        _, tr = rollout.collect_rollout(batch, env.default_params, act, jnp.float32(bail),
+                                        runner, jax.random.PRNGKey(1), 3)
         assert tr.out_of_road.shape == (3, 4)
         assert bool(np.all(np.asarray(tr.out_of_road) == expected)), type(env).__name__
