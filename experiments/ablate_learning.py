@@ -55,12 +55,10 @@ VARIANTS = {
                        "an option, not a revert: 100 training maps instead of the paper's 20"),
     "exit_cost_1": (["--exit-cost-scale", "1"], "the env's exit cost of 1 for the cost critic "
                     "(the paper)"),
-    "exit_cost_5": (["--exit-cost-scale", "5"], "a road exit costs the cost critic 5"),
-    "exit_cost_10": (["--exit-cost-scale", "10"],
-                     "a road exit costs the cost critic 10 (today's default)"),
-    "exit_cost_10_lambda_s_2": (["--exit-cost-scale", "10", "--lambda-s-init", "2"],
-                                "a road exit costs the cost critic 10 and lambda_s is held at 2 "
-                                "(today's defaults)"),
+    "exit_cost_5": (["--exit-cost-scale", "5", "--lambda-s-init", "0.5"],
+                    "a road exit costs the cost critic 5, lambda_s held at 0.5"),
+    "exit_cost_10": (["--exit-cost-scale", "10", "--lambda-s-init", "0.5"],
+                     "a road exit costs the cost critic 10, lambda_s held at 0.5"),
     "exit_levers_off": (["--exit-cost-scale", "1", "--lambda-s-init", "0.5"],
                         "exit cost 1 and lambda_s 0.5: the last release's defaults"),
     "paper": (["--alpha-s", "0.01", "--cost-limit", "1", "--dual-optimizer", "sgd",
