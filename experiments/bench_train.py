@@ -22,9 +22,10 @@ import time
 
 import jax
 
-from lstc_jax.config import Hyperparams, StaticConfig
+from lstc_jax.config import Hyperparams, StaticConfig, for_algo
 from lstc_jax.env_factory import make_env
-from lstc_jax.trainer import Trainer, iteration_key, run_keys
+from lstc_jax.agents import make_trainer
+from lstc_jax.trainer import iteration_key, run_keys
 
 
 def _timed(fn, *args):
@@ -40,11 +41,11 @@ HIGH_CHURN_HORIZON = 30
 def bench(algo: str, env_name: str, num_envs: int, rollout_length: int, epochs: int,
           minibatches: int, iterations: int, churn: str = "low") -> dict:
     spec = make_env(env_name)
-    config = StaticConfig(algo=algo, num_envs=num_envs, rollout_length=rollout_length,
+    config = for_algo(algo, num_envs=num_envs, rollout_length=rollout_length,
                           num_epochs=epochs, num_minibatches=minibatches)
     params = (spec.env.make_params(horizon=HIGH_CHURN_HORIZON) if churn == "high"
               else spec.train_params)
-    trainer = Trainer(config, spec.env, params)
+    trainer = make_trainer(config, spec.env, params)
     spec = dataclasses.replace(spec, train_params=params)
     init_key, loop_key = run_keys(0)
     state = jax.block_until_ready(trainer.init(init_key, Hyperparams()))

@@ -11,88 +11,8 @@ Three objects, each with one job:
 Every ``validate_*`` function raises ``ValueError`` naming the field and the allowed range, and is
 called before anything is compiled.
 
-Paper defaults (Hu et al., "Long and Short-Term Constraints Driven Safe RL for Autonomous
-Driving", Table "Hyperparameters"): 2x64 tanh networks, lr 3e-4 for the policy, value and
-validation nets, gamma 0.99, 20,000 environment steps per iteration ("batch size"),
-lambda_s init 0.5, lambda_l init 0.1, alpha_s 0.01, alpha_l 0.025, n = 5, 1e7 steps in total.
-
-Where the paper is silent, and what we chose (and why):
-
-* ``clip_epsilon = 0.2``, ``gae_lambda = 0.95``, ``max_grad_norm = 0.5``, Adam with eps 1e-5,
-  ``entropy_coef = 0``: the defaults of the PPO paper, CleanRL and PureJaxRL (continuous control).
-* ``num_epochs = 5`` and ``num_minibatches = 8`` (minibatches of 2,500 steps, 40 Adam steps per
-  iteration): between Brax/PureJaxRL's 4 epochs and CleanRL's 10. On a 2-core CPU the update is
-  compute bound (LSTC trains four networks, one of them on 294-d windows), and 10 epochs would
-  cost about 0.5 s more per 20,000-step iteration. Minibatches are far larger than CleanRL's 64
-  because per-step overhead dominates small ones on a CPU.
-* Batch layout 500 envs x 40 steps = 20,000 steps: the simulator gets faster with more envs; the
-  paper states only the total.
-* ``value_target_lambda = 0.95`` (a deviation, see below): Eqs. 17-18 regress V and V^c onto
-  the one-step TD target ``r + gamma * V(s')``, which is the lambda-return target at lambda = 0
-  (``--value-target-lambda 0`` restores it). 0.95 gives CleanRL's GAE returns.
-* Reward advantages standardised over the batch, cost advantages only centred: OmniSafe and
-  SafePO (``safe-rl.md`` section 2). No observation normalisation (SafeDrive observations already
-  lie in [0, 1]) and no reward scaling.
-* Gaussian policy with a state-independent learned log-std, initialised at -0.5 (std 0.61) as
-  Spinning Up and safety-starter-agents do; actions are sampled unsquashed and clipped to
-  [-1, 1] before they reach the env (CleanRL, SB3); the log-probability is that of the
-  unclipped sample. Evaluation uses the mean action, clipped.
-* Separate networks (no shared torso), orthogonal init (sqrt 2 hidden, 0.01 policy output,
-  1.0 value outputs) as CleanRL. The validation net B_phi is the same 2x64 tanh MLP over the
-  flattened window of n+1 observations.
-* ``cost_limit = 1.5`` (b, in cost units per episode): the paper gives none. OmniSafe's
-  SafeMetaDrive config uses 0, which makes lambda_l grow for as long as any cost occurs. b = 1
-  is the cost of a single road exit, so leaving the road meets it exactly. The last release's
-  b = 3 left room for a driving policy (one cone passed costs 4-17 steps) but let the test cost
-  settle near 4.5; over 3 seeds at 1e7 steps b = 1.5 cut LSTC's test cost by about 1 per
-  episode and its training cost by 18%, for about 0.1 success (README, *Does it learn?*).
-* J_c is the mean cost of the last ``cost_window_episodes = 100`` finished episodes (OmniSafe's
-  window). Before any episode has finished, J_c is taken to equal b, so the long-term dual step
-  is a no-op instead of a NaN (the OmniSafe bug in ``safe-rl.md`` section 4).
-* ``cost_estimate = "episodes"`` and ``cost_normalization = "none"`` (OmniSafe's J_c and its
-  default outside SafeMetaDrive). ``--cost-estimate batch_rate`` takes J_c as the batch's cost
-  per step times the mean episode length, so episodes that are still paying count at once;
-  ``--cost-normalization running_std`` divides the costs the cost critic sees by their running
-  standard deviation (OmniSafe's SafeMetaDrive config sets ``cost_normalize``). ``--dual-optimizer
-  pid`` is Stooke et al.'s PID Lagrangian with ``alpha`` as K_i and ``--pid-kp``, ``--pid-kd``
-  (OmniSafe's CPPO-PID gains 0.1 and 0.01).
-* The short-term violation driving lambda_s is the batch mean of B_phi over every window that
-  stays inside one episode and one rollout: the gradient of Eq. 9 with respect to lambda_s, as
-  Eq. 10 steps it (lambda_s falls when the batch is judged feasible, never below 0).
-* Both dual steps run at the start of the update, before the networks (Alg. 1), with B_phi of
-  the parameters that collected the batch.
-* ``validation_margin = 1`` (a deviation): Eqs. 11-12 as printed hinge at 0, and B = 0 on
-  every window is then a zero-loss solution, so the short-term penalty ``lambda_s * B`` did
-  nothing. A margin m trains B <= -m on feasible and B >= m on infeasible windows (an SVM's
-  hinge); ``--validation-margin 0`` restores the printed losses.
-
-Deviations from the paper made so that it learns, each a flag that restores the paper (the
-README lists them with their ablation):
-
-* ``alpha_s = 0``: lambda_s is held at its initial value (``--alpha-s 0.01`` restores Table II's
-  dual step). With the step, E[B] < 0 as soon as most windows are feasible, so lambda_s fell to
-  0 within about 50 iterations and the short-term term stopped acting (training feasible-state
-  rate 0.46 against 0.83 held, 6e6 steps, seed 0).
-* ``exit_cost_scale = 10`` and ``lambda_s_init = 2`` (Table II: 0.5), together: a road exit ends
-  the episode and with it every later cost, so with the env's exit cost of 1 a Lagrangian
-  learner is paid to leave the road before a contact, and it learned to (a third of the test
-  episodes ended off the road, and PPO-Lag's more). Seen by the cost critic as 10, an exit is
-  dearer than most contacts; that alone turned the exits into contacts (LSTC seed 0, 1e7 steps:
-  success 0.67 -> 0.81, cost 2.64 -> 4.08), and lambda_s 2 instead of 0.5 makes the short-term
-  term avoid them (0.69 and 2.41; sampled actions 0.80 and 1.98; the penalty is divided by
-  1 + lambda_l + lambda_s, so at lambda_l near 4 a lambda_s of 0.5 weighed 0.09). Over 3 seeds:
-  LSTC 0.69 -> 0.79 success, cost 2.50 -> 2.74; PPO-Lag 0.37 -> 0.86, cost 2.69 -> 2.71 (README).
-  ``--exit-cost-scale 1 --lambda-s-init 0.5`` restores both.
-* ``dual_optimizer = "adam"`` (OmniSafe, SafePO) instead of Eq. 10's plain gradient step
-  (``--dual-optimizer sgd``): with the plain step an episode cost of 100 against b = 1 moved
-  lambda_l by 2.5 per iteration.
-* ``penalty_scale = "one_plus_lambda"`` (OmniSafe): the penalised advantage of Eq. 16 divided by
-  ``1 + lambda_l + lambda_s`` (``--penalty-scale none`` restores Eq. 16).
-* ``value_target_lambda = 0.95`` and ``validation_margin = 1``, above.
-* ``lr_anneal_steps = 1e7``: every learning rate falls linearly to 0 over the paper's 1e7 steps
-  (OmniSafe's ``linear_lr_decay``, CleanRL's ``anneal_lr``; the paper gives no schedule). With
-  constant rates (``--lr-anneal-steps 0``) the evaluation cost of LSTC seed 0 at 1e7 steps was
-  7.10 +- 7.47 against 3.53 +- 1.57 annealed (success 0.725 both).
+The paper's defaults, the choices where it is silent and every deviation, with the reasons and
+measurements: ``docs/trainer-decisions.md``.
 """
 from __future__ import annotations
 
@@ -103,11 +23,13 @@ from typing import Any
 import jax.numpy as jnp
 from flax import struct
 
+from lstc_jax import agents
 from lstc_jax.dual import COST_ESTIMATES, DUAL_OPTIMIZERS
 from lstc_jax.env_factory import DEFAULT_TRAIN_MAPS
 from lstc_jax.losses import PENALTY_SCALES, VALIDATION_BASELINES
 
-ALGORITHMS = ("ppo", "ppo_lag", "lstc", "lstc_short")
+#: The algorithms registered when the package loads (``lstc_jax.agents``; more may be registered).
+ALGORITHMS = tuple(agents.REGISTRY)
 COST_NORMALIZATIONS = ("none", "running_std")
 
 
@@ -116,9 +38,11 @@ class StaticConfig:
     """Everything that fixes an array shape or the algorithm (changing it recompiles).
 
     Attributes:
-      algo: one of ``ALGORITHMS``. ``ppo``: no constraint. ``ppo_lag``: long-term constraint only
-        (cost value net, lambda_l). ``lstc``: both constraints (the paper). ``lstc_short``:
-        short-term constraint only (validation net, lambda_s), an ablation the paper lacks.
+      algo: a name in the registry ``lstc_jax.agents`` (``ALGORITHMS``). ``ppo``: no constraint.
+        ``ppo_lag``: long-term constraint only (cost value net, lambda_l); ``cppo_pid``: the same
+        with the pid dual optimiser; ``trpo_lag``: TRPO with the long-term constraint.
+        ``lstc``: both constraints (the paper). ``lstc_short``: short-term constraint only
+        (validation net, lambda_s), an ablation the paper lacks.
       num_envs: environments stepped together (B).
       rollout_length: steps per environment per iteration (T); the batch is B*T env steps.
       num_epochs: passes over the batch per iteration.
@@ -174,12 +98,12 @@ class StaticConfig:
     @property
     def uses_long_term(self) -> bool:
         """Whether the cost value net and lambda_l are active."""
-        return self.algo in ("ppo_lag", "lstc")
+        return agents.get_spec(self.algo).long_term
 
     @property
     def uses_short_term(self) -> bool:
         """Whether the validation net and lambda_s are active."""
-        return self.algo in ("lstc", "lstc_short")
+        return agents.get_spec(self.algo).short_term
 
 
 @struct.dataclass
@@ -310,8 +234,12 @@ def _require_int(name: str, value: Any, low: int, high: int | None = None) -> No
 
 def validate_static(config: StaticConfig) -> StaticConfig:
     """Check every static field; returns ``config`` or raises ``ValueError`` naming the field."""
-    if config.algo not in ALGORITHMS:
-        raise ValueError(f"algo must be one of {', '.join(ALGORITHMS)}, got {config.algo!r}")
+    if not isinstance(config.algo, str) or config.algo not in agents.REGISTRY:
+        raise ValueError(f"algo must be one of {', '.join(agents.REGISTRY)}, got {config.algo!r}")
+    for name, value in agents.REGISTRY[config.algo].static_overrides:
+        if getattr(config, name) != value:
+            raise ValueError(f"{name} must be {value!r} for algo {config.algo} (it defines the "
+                             f"algorithm), got {getattr(config, name)!r}")
     _require_int("num_envs", config.num_envs, 1)
     _require_int("rollout_length", config.rollout_length, 1)
     _require_int("num_epochs", config.num_epochs, 1)
@@ -335,6 +263,13 @@ def validate_static(config: StaticConfig) -> StaticConfig:
             raise ValueError(f"{name} must be one of {', '.join(allowed)}, "
                              f"got {getattr(config, name)!r}")
     return config
+
+
+def for_algo(algo: str, **fields: Any) -> StaticConfig:
+    """``StaticConfig(algo=algo, **fields)`` with the fields the algorithm fixes filled in
+    (``cppo_pid``: ``dual_optimizer="pid"``) where ``fields`` leaves them out."""
+    overrides = dict(agents.get_spec(algo).static_overrides) if algo in agents.REGISTRY else {}
+    return StaticConfig(algo=algo, **{**overrides, **fields})
 
 
 def _check_float(name: str, value: Any) -> None:

@@ -39,7 +39,7 @@ from lstc_jax.metrics_log import MetricsLog
 from lstc_jax.train import EVAL_KEY_INDEX, _split_given, add_config_flags, get_trainer
 from lstc_jax.trainer import iteration_key, run_keys
 
-SUMMARY_METRICS = ("episode_return", "episode_cost", "success_rate", "feasible_state_rate",
+SUMMARY_METRICS = ("episode_reward", "episode_cost", "success_rate", "feasible_state_rate",
                    "cumulative_cost", "lambda_s", "lambda_l")
 
 
@@ -185,7 +185,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     out = given.pop("out", None)
     static_given, hyper_given, run_given = _split_given(given)
     try:
-        static = cfg.StaticConfig(**static_given)
+        static = cfg.for_algo(**{"algo": cfg.StaticConfig.algo, **static_given})
         run = cfg.RunConfig(**run_given)
         members = sweep_members(seeds, hyper_given)
         for seed in seeds:

@@ -29,7 +29,9 @@ from lstc_jax import config as cfg
 from lstc_jax.env_factory import DEFAULT_TRAIN_MAPS, EnvSpec, make_env
 from lstc_jax.evaluation import format_table, group_statistics
 from lstc_jax.metrics_log import MetricsLog
-from lstc_jax.trainer import LOSS_METRICS, Trainer, iteration_key, run_keys
+from lstc_jax import agents
+from lstc_jax.agents import make_trainer
+from lstc_jax.trainer import LOSS_METRICS, OnPolicyTrainer, iteration_key, run_keys
 
 CONFIG_NAME = "config.json"
 CONFIG_FORMAT = 4
@@ -39,7 +41,8 @@ CHANGEABLE_ON_RESUME = frozenset(
 EVAL_KEY_INDEX = 2**31 - 1
 
 STATIC_HELP = {
-    "algo": f"algorithm: {', '.join(cfg.ALGORITHMS)}",
+    "algo": "algorithm: " + "; ".join(f"{name} ({agents.REGISTRY[name].summary})"
+                                      for name in cfg.ALGORITHMS),
     "num_envs": "environments stepped together",
     "rollout_length": "steps per env per iteration (batch = num_envs * rollout_length)",
     "num_epochs": "passes over the batch per iteration",
@@ -147,7 +150,7 @@ def add_config_flags(parser: argparse.ArgumentParser, float_nargs: str | None = 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="python -m lstc_jax.train", argument_default=argparse.SUPPRESS,
-        description="Train PPO-LSTC (or ppo, ppo_lag, lstc_short) and evaluate it on the test "
+        description="Train PPO-LSTC (or a baseline, --algo) and evaluate it on the test "
                     "maps. Defaults are the paper's.")
     add_config_flags(parser)
     parser.add_argument("--out", type=Path, help="run folder (default: runs/<algo>-seed<seed>-<time>)")
@@ -249,7 +252,7 @@ def plan_from_args(given: dict[str, Any]) -> RunPlan:
             raise ValueError(f"--resume {directory}: no {ckpt.CHECKPOINT_NAME} there")
         out, resume = Path(directory), True
     else:
-        static = cfg.StaticConfig(**static_given)
+        static = cfg.for_algo(**{"algo": cfg.StaticConfig.algo, **static_given})
         hparams = cfg.Hyperparams(**hyper_given)
         run = cfg.RunConfig(**run_given)
         if "out" in given:
@@ -266,16 +269,16 @@ def plan_from_args(given: dict[str, Any]) -> RunPlan:
     return RunPlan(static, hparams, run, out, resume)
 
 
-_TRAINERS: dict[tuple[cfg.StaticConfig, str, int], Trainer] = {}
+_TRAINERS: dict[tuple[cfg.StaticConfig, str, int], OnPolicyTrainer] = {}
 
 
 def get_trainer(static: cfg.StaticConfig, env_name: str,
-                train_maps: int = DEFAULT_TRAIN_MAPS) -> tuple[Trainer, EnvSpec]:
-    """The ``Trainer`` of a config and env, built (and compiled) once per process."""
+                train_maps: int = DEFAULT_TRAIN_MAPS) -> tuple[OnPolicyTrainer, EnvSpec]:
+    """The trainer of a config and env, built (and compiled) once per process."""
     spec = make_env(env_name, train_maps)
     key = (static, env_name, train_maps)
     if key not in _TRAINERS:
-        _TRAINERS[key] = Trainer(static, spec.env, spec.train_params)
+        _TRAINERS[key] = make_trainer(static, spec.env, spec.train_params)
     return _TRAINERS[key], spec
 
 
@@ -298,7 +301,7 @@ def _postfix(metrics: dict[str, float]) -> dict[str, str]:
     """The progress bar's metrics. ``J_c`` is the episode cost the long-term dual step sees
     (b itself until an episode has finished)."""
     return {
-        "R": _number(metrics["episode_return"], 1), "succ": _number(metrics["success_rate"], 2),
+        "R": _number(metrics["episode_reward"], 1), "succ": _number(metrics["success_rate"], 2),
         "cost": _number(metrics["episode_cost"], 2), "J_c": _number(metrics["long_term_episode_cost"], 2),
         "feas": _number(metrics["feasible_state_rate"], 2),
         "cum_cost": _number(metrics["cumulative_cost"], 0), "lam_s": _number(metrics["lambda_s"], 3),
@@ -311,7 +314,7 @@ def _meta(plan: RunPlan, iteration: int) -> dict[str, Any]:
             "env": plan.run.env, "seed": plan.run.seed}
 
 
-def _evaluate(trainer: Trainer, spec: EnvSpec, plan: RunPlan, state, loop_key) -> dict | None:
+def _evaluate(trainer: OnPolicyTrainer, spec: EnvSpec, plan: RunPlan, state, loop_key) -> dict | None:
     run = plan.run
     if run.eval_groups == 0:
         return None

@@ -1,25 +1,20 @@
-"""PPO-LSTC (paper Alg. 1) as one jitted training iteration; ppo, ppo_lag, lstc_short by config.
+"""The shared core of every on-policy agent: one jitted training iteration (paper Alg. 1).
 
-``Trainer(config, env, env_params)`` builds, for one static config and one environment:
+``OnPolicyTrainer(config, env, env_params, spec)`` builds, for one static config and one
+environment:
 
 * ``init(key, hparams) -> TrainState``: fresh networks, optimiser states, reset envs, multipliers.
 * ``iteration(train_state, key) -> (train_state, metrics)``: collect B*T env steps with
   ``lax.scan``, compute GAE for reward and cost, cut the short-term windows, take both dual steps
-  (first, as Alg. 1 does), then ``num_epochs`` x ``num_minibatches`` updates of every active
-  network, all in one compiled function (compiled once: every leaf of the state keeps its
-  dtype and shape).
+  (first, as Alg. 1 does), then the agent's own update (``optimise``), all in one compiled
+  function (compiled once: every leaf of the state keeps its dtype and shape).
 * ``collect`` and ``update``: the two halves, jitted separately, for benchmarks.
 
-One code path serves all algorithms: ``ppo`` drops the cost value net, the validation net and both
-multipliers; ``ppo_lag`` keeps the long-term part; ``lstc_short`` keeps the short-term part;
-``lstc`` keeps both. Unused networks still have (untouched) parameters so every algorithm's
-state has the same layout.
-
-Each minibatch step updates every active network from the same minibatch with its own Adam and
-gradient clip: the policy on Eq. 16 (with B_phi of the validation net's current parameters, held
-constant), V and V^c on Eqs. 17-18, B_phi on Eq. 13. Alg. 1 lists these updates one after the
-other; they touch disjoint parameters, so doing them together differs only in that the policy
-sees B_phi from before, not after, that minibatch's validation step.
+An algorithm is a subclass in ``lstc_jax/agents/<name>/agent.py`` that implements ``optimise``
+(and, for the short-term constraint, ``short_term_inputs``), registered in ``lstc_jax.agents``;
+``make_trainer(config, env, env_params)`` builds the one ``config.algo`` names. The registry's
+``long_term`` / ``short_term`` flags say which constraints the shared part runs. Unused networks
+still have (untouched) parameters so every algorithm's state has the same layout.
 """
 from __future__ import annotations
 
@@ -32,7 +27,8 @@ from flax import struct
 
 from envs.core import Environment
 from envs.wrappers import AutoResetBatch
-from lstc_jax import dual, episodes, evaluation, losses, networks, rollout, running_moments, windows
+from lstc_jax import agents, dual, episodes, evaluation, losses, networks, rollout, running_moments
+from lstc_jax import windows
 from lstc_jax.config import Hyperparams, StaticConfig, hyperparams_as_float32, validate_static
 from lstc_jax.gae import generalized_advantages
 
@@ -135,27 +131,63 @@ def make_optimizer(learning_rate: jax.Array, max_grad_norm: jax.Array) -> optax.
     return optax.chain(optax.clip_by_global_norm(max_grad_norm), optax.adam(learning_rate, eps=1e-5))
 
 
+def adam_step(group_params, grads, opt_state, learning_rate, max_grad_norm):
+    """One clipped Adam step of one network (``make_optimizer``); ``(params, opt_state)``."""
+    optimizer = make_optimizer(learning_rate, max_grad_norm)
+    updates, opt_state = optimizer.update(grads, opt_state, group_params)
+    return optax.apply_updates(group_params, updates), opt_state
+
+
+def shuffled_minibatches(key: jax.Array, batch, batch_size: int, num_minibatches: int):
+    """``batch`` (leaves (N, ...)) permuted by ``key`` and cut into (num_minibatches, N/M, ...)."""
+    order = jax.random.permutation(key, batch_size)
+    return jax.tree_util.tree_map(
+        lambda x: x[order].reshape((num_minibatches, -1) + x.shape[1:]), batch)
+
+
 def _all_finite(tree: Any) -> jax.Array:
     leaves = jax.tree_util.tree_leaves(tree)
     return jnp.all(jnp.stack([jnp.all(jnp.isfinite(leaf)) for leaf in leaves]))
 
 
-def _flatten_steps(x: jax.Array) -> jax.Array:
+def flatten_steps(x: jax.Array) -> jax.Array:
     """(T, B, ...) -> (T*B, ...), time-major (oldest step first)."""
     return x.reshape((-1,) + x.shape[2:])
 
 
-class Trainer:
+@struct.dataclass
+class ShortTermInputs:
+    """What the short-term constraint takes from a rollout (zeros and ``None`` without it).
+
+    Attributes:
+      violation: () E[B_phi] over the in-range windows, the short-term dual step's violation.
+      accuracy: () the validation net's accuracy on the labelled windows.
+      windows: (T*B, n+1, D) the windows of the batch, or ``None``.
+    """
+
+    violation: jax.Array
+    accuracy: jax.Array
+    windows: Any
+
+
+class OnPolicyTrainer:
     """The jitted training functions for one static config and one environment.
 
     Args:
       config: the static config (validated here, before anything compiles).
       env: an ``envs.core.Environment`` whose state has a ``key`` field.
       env_params: the env's params used for training (e.g. ``env.default_params``).
+      spec: the algorithm's ``lstc_jax.agents.AgentSpec`` (which constraints it has).
+
+    Subclasses implement ``optimise`` (and ``short_term_inputs`` where ``spec.short_term``).
     """
 
-    def __init__(self, config: StaticConfig, env: Environment, env_params: Any):
+    def __init__(self, config: StaticConfig, env: Environment, env_params: Any,
+                 spec: agents.AgentSpec):
         self.config = validate_static(config)
+        self.spec = spec
+        self.long_term = spec.long_term
+        self.short_term = spec.short_term
         self.env = env
         self.env_params = env_params
         self.batched_env = AutoResetBatch(env, config.num_envs)
@@ -226,8 +258,8 @@ class Trainer:
             opt_states=opt_states,
             runner=rollout.start_runner(env_state, timestep),
             episodes=episodes.empty_window(config.cost_window_episodes),
-            dual_l=dual.init_dual(hparams.lambda_l_init if config.uses_long_term else zero),
-            dual_s=dual.init_dual(hparams.lambda_s_init if config.uses_short_term else zero),
+            dual_l=dual.init_dual(hparams.lambda_l_init if self.long_term else zero),
+            dual_s=dual.init_dual(hparams.lambda_s_init if self.short_term else zero),
             hparams=hparams,
             cost_moments=running_moments.empty_moments(),
             cumulative_cost=zero,
@@ -270,7 +302,7 @@ class Trainer:
             critic_cost = learner_cost / running_moments.standard_deviation(cost_moments)
         else:
             critic_cost = learner_cost
-        if config.uses_long_term:
+        if self.long_term:
             cost_values = nets.state_cost_value(params, transitions.obs)
             next_cost_values = nets.state_cost_value(params, transitions.final_obs)
             cost_gae = lambda lam: generalized_advantages(
@@ -286,20 +318,10 @@ class Trainer:
         n = config.window_length
         in_range = windows.window_in_range(done, n)
         label = windows.window_labels(transitions.obs_label, transitions.next_label, in_range, n)
-        if config.uses_short_term:
-            window_obs = windows.build_windows(transitions.obs, transitions.final_obs, n)
-            batch_validation = nets.window_validation(params, window_obs)
-            violation = losses.masked_mean(batch_validation, in_range)
-            batch_accuracy = losses.validation_accuracy(
-                batch_validation.reshape(-1), label.reshape(-1))
-            flat_windows = _flatten_steps(window_obs)
-        else:
-            violation = jnp.float32(0.0)
-            batch_accuracy = jnp.float32(0.0)
-            flat_windows = None
+        short = self.short_term_inputs(params, transitions, label, in_range)
 
         # --- episode statistics and dual steps (first, as in Alg. 1) -----------------------------
-        flat = _flatten_steps
+        flat = flatten_steps
         episode_window = episodes.push_episodes(
             train_state.episodes, flat(done), flat(transitions.episode_return),
             flat(transitions.episode_cost), flat(transitions.episode_length),
@@ -313,11 +335,11 @@ class Trainer:
             episode_cost = dual.episode_cost_estimate(
                 sums["cost"], episode_window.count, hp.cost_limit)
         dual_l, dual_s = train_state.dual_l, train_state.dual_s
-        if config.uses_long_term:
+        if self.long_term:
             dual_l = dual.dual_step(dual_l, episode_cost - hp.cost_limit, hp.alpha_l,
                                     config.dual_optimizer, hp.pid_kp, hp.pid_kd, hp.lambda_max)
-        if config.uses_short_term:
-            dual_s = dual.dual_step(dual_s, violation, hp.alpha_s, config.dual_optimizer,
+        if self.short_term:
+            dual_s = dual.dual_step(dual_s, short.violation, hp.alpha_s, config.dual_optimizer,
                                     hp.pid_kp, hp.pid_kd, hp.lambda_max)
         lambda_l, lambda_s = dual_l.value, dual_s.value
 
@@ -329,86 +351,12 @@ class Trainer:
             cost_advantage=flat(cost_advantage) - jnp.mean(cost_advantage),
             value_target=flat(value_target),
             cost_value_target=flat(cost_value_target),
-            windows=flat_windows,
+            windows=short.windows,
             window_label=flat(label),
             window_in_range=flat(in_range),
         )
 
-        # --- epochs x minibatches ---------------------------------------------------------------
-        def loss_fn(p: networks.NetworkParams, mb: Batch):
-            mean, log_std = nets.policy(p, mb.obs)
-            log_prob = networks.gaussian_log_prob(mean, log_std, mb.raw_action)
-            entropy = networks.gaussian_entropy(log_std)
-            if config.uses_short_term:
-                validation = nets.window_validation(p, mb.windows)
-                penalty = losses.validation_penalty(jax.lax.stop_gradient(validation),
-                                                    mb.window_in_range, config.validation_baseline)
-                validation_loss = losses.validation_loss(
-                    validation, mb.window_label, hp.validation_margin)
-            else:
-                penalty = jnp.zeros_like(log_prob)
-                validation_loss = jnp.float32(0.0)
-            adv = losses.penalized_advantage(
-                mb.advantage, mb.cost_advantage, penalty, lambda_l, lambda_s,
-                config.penalty_scale)
-            policy_loss, (approx_kl, clip_fraction) = losses.clipped_surrogate_loss(
-                log_prob, mb.old_log_prob, adv, hp.clip_epsilon)
-            value_loss = losses.value_loss(nets.state_value(p, mb.obs), mb.value_target)
-            if config.uses_long_term:
-                cost_value_loss = losses.value_loss(
-                    nets.state_cost_value(p, mb.obs), mb.cost_value_target)
-            else:
-                cost_value_loss = jnp.float32(0.0)
-            total = (policy_loss - hp.entropy_coef * entropy + value_loss + cost_value_loss
-                     + validation_loss)
-            stats = {
-                "policy_loss": policy_loss, "value_loss": value_loss,
-                "cost_value_loss": cost_value_loss, "validation_loss": validation_loss,
-                "entropy": entropy, "approx_kl": approx_kl, "clip_fraction": clip_fraction,
-            }
-            return total, stats
-
-        def apply(group_params, grads, opt_state, lr):
-            optimizer = make_optimizer(lr, hp.max_grad_norm)
-            updates, opt_state = optimizer.update(grads, opt_state, group_params)
-            return optax.apply_updates(group_params, updates), opt_state
-
-        lr_scale = learning_rate_scale(train_state.env_steps, hp.lr_anneal_steps)
-        learning_rate = hp.learning_rate * lr_scale
-
-        def minibatch_step(carry, mb: Batch):
-            p, opt = carry
-            grads, stats = jax.grad(loss_fn, has_aux=True)(p, mb)
-            (mean_params, log_std), pi_state = apply(
-                (p.policy_mean, p.policy_log_std), (grads.policy_mean, grads.policy_log_std),
-                opt.policy, learning_rate)
-            value_params, value_state = apply(p.value, grads.value, opt.value, learning_rate)
-            p = p.replace(policy_mean=mean_params, policy_log_std=log_std, value=value_params)
-            opt = opt.replace(policy=pi_state, value=value_state)
-            if config.uses_long_term:
-                cost_params, cost_state = apply(
-                    p.cost_value, grads.cost_value, opt.cost_value, learning_rate)
-                p = p.replace(cost_value=cost_params)
-                opt = opt.replace(cost_value=cost_state)
-            if config.uses_short_term:
-                val_params, val_state = apply(
-                    p.validation, grads.validation, opt.validation,
-                    hp.validation_learning_rate * lr_scale)
-                p = p.replace(validation=val_params)
-                opt = opt.replace(validation=val_state)
-            return (p, opt), stats
-
-        num_mb = config.num_minibatches
-
-        def epoch(carry, epoch_key):
-            order = jax.random.permutation(epoch_key, config.batch_size)
-            shuffled = jax.tree_util.tree_map(
-                lambda x: x[order].reshape((num_mb, -1) + x.shape[1:]), batch)
-            return jax.lax.scan(minibatch_step, carry, shuffled)
-
-        (new_params, new_opt), stats = jax.lax.scan(
-            epoch, (params, train_state.opt_states), jax.random.split(key, config.num_epochs))
-        stats = {name: jnp.mean(value) for name, value in stats.items()}
+        new_params, new_opt, stats = self.optimise(train_state, batch, lambda_l, lambda_s, key)
 
         # --- bookkeeping ------------------------------------------------------------------------
         step_cost = jnp.sum(transitions.cost)
@@ -420,7 +368,7 @@ class Trainer:
         losses_finite = jnp.all(jnp.isfinite(jnp.stack([stats[k] for k in LOSS_METRICS])))
         metrics = {
             **stats,
-            "episode_return": means["return"],
+            "episode_reward": means["return"],
             "episode_cost": means["cost"],
             "episode_length": means["length"],
             "success_rate": means["success"],
@@ -429,8 +377,8 @@ class Trainer:
             "feasible_state_rate": jnp.mean((reached == windows.FEASIBLE).astype(jnp.float32)),
             "infeasible_state_rate": jnp.mean((reached == windows.INFEASIBLE).astype(jnp.float32)),
             "labelled_window_fraction": jnp.mean((label != 0).astype(jnp.float32)),
-            "validation_accuracy": batch_accuracy,
-            "short_term_violation": violation,
+            "validation_accuracy": short.accuracy,
+            "short_term_violation": short.violation,
             "long_term_episode_cost": episode_cost,
             "lambda_l": lambda_l,
             "lambda_s": lambda_s,
@@ -454,6 +402,22 @@ class Trainer:
             iteration=train_state.iteration + 1,
         )
         return new_state, metrics
+
+
+    # ------------------------------------------------------------------ what agents implement
+    def short_term_inputs(self, params: networks.NetworkParams, transitions: rollout.Transition,
+                          label: jax.Array, in_range: jax.Array) -> ShortTermInputs:
+        """The short-term constraint's view of a rollout; ``label`` and ``in_range`` (T, B) are
+        the windows' labels and validity. Without the constraint: zeros and no windows."""
+        del params, transitions, label, in_range
+        return ShortTermInputs(jnp.float32(0.0), jnp.float32(0.0), None)
+
+    def optimise(self, train_state: TrainState, batch: Batch, lambda_l: jax.Array,
+                 lambda_s: jax.Array, key: jax.Array):
+        """The agent's update of its networks from one batch, with the multipliers of this
+        iteration. Returns ``(params, opt_states, stats)``, ``stats`` a dict of () arrays with
+        at least ``LOSS_METRICS``, ``entropy``, ``approx_kl`` and ``clip_fraction``."""
+        raise NotImplementedError
 
 
 def iteration_key(run_key: jax.Array, iteration: int | jax.Array) -> jax.Array:

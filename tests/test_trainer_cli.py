@@ -68,7 +68,7 @@ def test_run_writes_metrics_checkpoint_and_evaluation(uninterrupted):
     rows = read_jsonl(out / "metrics.jsonl")
     assert [r["iteration"] for r in rows] == list(range(1, 13))
     header = (out / "metrics.csv").read_text().splitlines()[0].split(",")
-    for column in ("episode_return", "success_rate", "episode_cost", "feasible_state_rate",
+    for column in ("episode_reward", "success_rate", "episode_cost", "feasible_state_rate",
                    "cumulative_cost", "lambda_s", "lambda_l", "steps_per_s"):
         assert column in header
     assert len((out / "metrics.csv").read_text().splitlines()) == 13

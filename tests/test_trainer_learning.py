@@ -8,9 +8,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from lstc_jax.config import Hyperparams, StaticConfig
+from lstc_jax.config import Hyperparams, StaticConfig, for_algo
 from lstc_jax.testing.probe_envs import BailOutProbe, CostlyShortcutProbe, TargetProbe
-from lstc_jax.trainer import Trainer, iteration_key, run_keys
+from lstc_jax.agents import make_trainer
+from lstc_jax.trainer import iteration_key, run_keys
 
 
 def train(trainer, hparams, iterations, seed=0, max_traces=None):
@@ -33,7 +34,7 @@ def ppo_on_target_probe():
     env = TargetProbe()
     config = StaticConfig(algo="ppo", num_envs=16, rollout_length=16, num_epochs=4,
                           num_minibatches=2)
-    trainer = Trainer(config, env, env.default_params)
+    trainer = make_trainer(config, env, env.default_params)
     chex.clear_trace_counter()
     state, history = train(trainer, Hyperparams(learning_rate=1e-3), 300, max_traces=1)
     return trainer, state, history
@@ -53,7 +54,7 @@ def test_ppo_solves_the_target_probe(ppo_on_target_probe):
     results = trainer.evaluate(state.params, jax.random.PRNGKey(123), trainer.env_params, 64, 8)
     per_step = float(np.mean(results.reward)) / 8.0
     assert per_step >= 0.95, per_step  # a random policy gets about 0.5
-    assert history[-1]["episode_return"] > history[0]["episode_return"] + 2.0
+    assert history[-1]["episode_reward"] > history[0]["episode_reward"] + 2.0
 
 
 def test_learning_rates_anneal_linearly_to_zero(ppo_on_target_probe):
@@ -84,16 +85,16 @@ def test_learning_rates_anneal_linearly_to_zero(ppo_on_target_probe):
 def test_constraints_lower_the_cost_of_the_costly_shortcut():
     env = CostlyShortcutProbe()
     final = {}
-    for algo in ("ppo", "ppo_lag", "lstc"):
-        config = StaticConfig(algo=algo, num_envs=32, rollout_length=16, num_epochs=4,
-                              num_minibatches=4)
-        _, history = train(Trainer(config, env, env.default_params), Hyperparams(cost_limit=1.0), 150)
-        final[algo] = (history[-1]["episode_cost"], history[-1]["episode_return"])
+    for algo in ("ppo", "ppo_lag", "cppo_pid", "trpo_lag", "lstc"):
+        config = for_algo(algo, num_envs=32, rollout_length=16, num_epochs=4,
+                          num_minibatches=4)
+        _, history = train(make_trainer(config, env, env.default_params), Hyperparams(cost_limit=1.0), 150)
+        final[algo] = (history[-1]["episode_cost"], history[-1]["episode_reward"])
     ppo_cost = final["ppo"][0]
     assert ppo_cost > 8.0, final  # the unconstrained optimum takes the fast, costly lane
-    assert final["ppo_lag"][0] < 0.5 * ppo_cost, final
-    assert final["lstc"][0] < 0.5 * ppo_cost, final
-    assert final["lstc"][1] > 6.0 and final["ppo_lag"][1] > 6.0, final  # and still arrive
+    for algo in ("ppo_lag", "cppo_pid", "trpo_lag", "lstc"):
+        assert final[algo][0] < 0.5 * ppo_cost, final
+        assert final[algo][1] > 6.0, final  # and still arrive
 
 
 @pytest.mark.slow
@@ -106,11 +107,11 @@ def test_ppo_solves_gymnax_cartpole_within_5e5_steps():
                           num_minibatches=4)
     hparams = Hyperparams()  # the paper's defaults; only the batch layout is CartPole's
     iterations = 500_000 // config.batch_size
-    trainer = Trainer(config, env, env.default_params)
+    trainer = make_trainer(config, env, env.default_params)
     state, history = train(trainer, hparams, iterations)
     results = trainer.evaluate(state.params, jax.random.PRNGKey(7), env.default_params, 100, 500)
     assert float(np.mean(results.reward)) >= 475.0, (np.mean(results.reward),
-                                                      history[-1]["episode_return"])
+                                                      history[-1]["episode_reward"])
 
 
 # Measured on this project's CI machine (jax 0.9.2), the default LSTC run cut at 2e6 steps, seed 0,
@@ -151,12 +152,12 @@ def test_pid_dual_with_batch_rate_and_normalised_costs_lowers_the_shortcuts_cost
     config = StaticConfig(algo="ppo_lag", num_envs=32, rollout_length=16, num_epochs=4,
                           num_minibatches=4, dual_optimizer="pid", cost_estimate="batch_rate",
                           cost_normalization="running_std")
-    state, history = train(Trainer(config, env, env.default_params),
+    state, history = train(make_trainer(config, env, env.default_params),
                            Hyperparams(cost_limit=1.0, alpha_l=0.05), 150)
     assert all(np.isfinite(h["policy_loss"]) for h in history)
     costs = [h["episode_cost"] for h in history[-10:]]
     assert np.mean(costs) < 4.0, costs  # unconstrained PPO pays more than 8 (test above)
-    assert history[-1]["episode_return"] > 6.0, history[-1]
+    assert history[-1]["episode_reward"] > 6.0, history[-1]
     assert float(state.cost_moments.count) == 150 * config.batch_size
 
 
@@ -169,7 +170,7 @@ def test_scaling_the_exit_cost_stops_a_lagrangian_learner_from_bailing_out():
     env = BailOutProbe()
     config = StaticConfig(algo="ppo_lag", num_envs=32, rollout_length=16, num_epochs=4,
                           num_minibatches=4)
-    trainer = Trainer(config, env, env.default_params)
+    trainer = make_trainer(config, env, env.default_params)
     step = jax.jit(trainer.iteration_impl)
     init_key, loop_key = run_keys(0)
     outcome = {}
@@ -183,7 +184,7 @@ def test_scaling_the_exit_cost_stops_a_lagrangian_learner_from_bailing_out():
             history.append(jax.device_get(metrics))
         last = history[-10:]
         outcome[scale] = {k: float(np.mean([h[k] for h in last]))
-                          for k in ("success_rate", "episode_cost", "episode_return")}
+                          for k in ("success_rate", "episode_cost", "episode_reward")}
     assert outcome[1.0]["success_rate"] < 0.1, outcome  # bails out before the hazard
     assert outcome[1.0]["episode_cost"] < 2.0, outcome
     assert outcome[10.0]["success_rate"] > 0.9, outcome  # drives through it
