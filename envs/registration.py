@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from envs.safedrive.env import SafeDriveEnv
 from envs.safedrive.generator import SCENARIOS
-from envs.safedrive.types import EnvConfig
+from envs.safedrive.config import EnvConfig
 
 
 def _maker(**preset):

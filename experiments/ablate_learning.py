@@ -109,9 +109,9 @@ def main(argv=None) -> int:
                      f"{r['final_lambda_s']:.3f} |")
     table = args.out / f"{args.tag}_{args.algo}_table.md"
     table.write_text("\n".join(lines) + "\n")
-    from envs.safedrive import viewer
+    from lstc_jax import curves
 
-    viewer.plot_training_curves(
+    curves.plot_training_curves(
         {name: [args.runs / f"{args.algo}-{name}-seed{args.seed}-{total}" / "metrics.csv"]
          for name in rows}, args.out / f"{args.tag}_{args.algo}_curves.png",
         keys=("episode_reward", "success_rate", "episode_cost", "lambda_l"), smooth=5,

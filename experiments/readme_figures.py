@@ -15,7 +15,8 @@ from pathlib import Path
 
 import jax
 
-from envs.safedrive import viewer
+from envs.safedrive import media, trajectory_plot, viewer
+from lstc_jax import curves
 from lstc_jax.evaluate import load_run
 from lstc_jax.networks import deterministic_action
 
@@ -38,18 +39,18 @@ def main(argv=None):
     params = spec.test_params
     frames = viewer.rollout_frames(spec.env, params, jax.random.key(0), policy, steps=args.steps,
                                    size=(args.size, args.size), every=2)
-    print(viewer.save_gif(frames, args.out / "policy.gif", fps=5))
+    print(media.save_gif(frames, args.out / "policy.gif", fps=5))
     one_map = params.replace(maps=jax.tree_util.tree_map(lambda x: x[:1], params.maps))
     trajectories, crashes = [], []
     for key in jax.random.split(jax.random.key(1), args.episodes):
         states, tss = viewer.rollout(spec.env, one_map, key, policy, steps=1000)
-        xy, crash = viewer.episode_points(states, tss)
+        xy, crash = trajectory_plot.episode_points(states, tss)
         trajectories.append(xy)
         crashes.append(crash)
-    print(viewer.plot_trajectories(viewer.pull_env(one_map.maps, 0), trajectories, crashes,
+    print(trajectory_plot.plot_trajectories(viewer.pull_env(one_map.maps, 0), trajectories, crashes,
                                    args.out / "trajectories.png",
                                    title=f"{static.algo}: {args.episodes} episodes, test map 0"))
-    viewer.plot_training_curves({static.algo: [r / "metrics.csv" for r in args.runs]},
+    curves.plot_training_curves({static.algo: [r / "metrics.csv" for r in args.runs]},
                                 args.out / "training_curves.png")
     print(args.out / "training_curves.png")
 

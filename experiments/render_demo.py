@@ -25,7 +25,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import envs
-from envs.safedrive import viewer
+from envs.safedrive import media, trajectory_plot, viewer
 from envs.safedrive.controllers import route_following_action
 
 
@@ -68,7 +68,7 @@ def trajectory_episodes(env, params, map_index: int, episodes: int, steps: int, 
     for b in range(episodes):
         end = int(np.argmax(done[b])) + 1 if done[b].any() else steps
         trajectories.append(np.concatenate([start[b][None], xy[b, :end]]))
-        crashes.append(xy[b, :end][viewer.event_onsets(event[b, :end])])
+        crashes.append(xy[b, :end][trajectory_plot.event_onsets(event[b, :end])])
     return trajectories, crashes, np.asarray(speeds)
 
 
@@ -89,23 +89,23 @@ def main(argv=None):
     env = envs.make("SafeDrive-v0")
     params = env.make_params(accident_prob=1.0)
     key, state = pick_scene(env, params, args.seed)
-    written = [viewer.save_png(viewer.render_state(state, (720, 720), "map", hud=True),
+    written = [media.save_png(viewer.render_state(state, (720, 720), "map", hud=True),
                                out / "frame_map.png")]
 
     states, tss = viewer.rollout(env, params, key, steps=args.steps, target_speed=args.speed)
     lidar = viewer.lidar_from_obs(tss.obs)
     frames = viewer.render_frames(states, (args.size, args.size), "ego", lidar=lidar,
                                   lidar_range=float(params.lidar_range))
-    written.append(viewer.save_gif(frames, out / "rollout.gif", fps=10))
+    written.append(media.save_gif(frames, out / "rollout.gif", fps=10))
     best = int(np.argmax((lidar < 1.0).sum(axis=1)))
-    written.append(viewer.save_png(
+    written.append(media.save_png(
         viewer.render_state(viewer.pull_env(states, best), (512, 512), "ego", lidar=lidar[best],
                             hud=True), out / "frame_ego.png"))
 
     map_index = int(state.map_index)
     trajectories, crashes, speeds = trajectory_episodes(env, params, map_index, args.episodes,
                                                         args.episode_steps, args.seed)
-    written.append(viewer.plot_trajectories(
+    written.append(trajectory_plot.plot_trajectories(
         state.road, trajectories, crashes, out / "trajectories.png",
         title=f"lane keeper at {speeds.min():.0f}-{speeds.max():.0f} m/s, training map "
               f"{map_index}, {args.episodes} episodes"))

@@ -215,9 +215,9 @@ def main(argv=None) -> int:
     (args.out / f"{args.tag}_results.json").write_text(json.dumps(
         {"command": command.strip(), "commit": commit, "seeds": seeds_of,
          "total_steps": total_steps, "results": results}, indent=1) + "\n")
-    from envs.safedrive import viewer
+    from lstc_jax import curves
 
-    viewer.plot_training_curves(
+    curves.plot_training_curves(
         {algo: [args.runs / f"{algo}-seed{s}" / "metrics.csv" for s in seeds_of[algo]]
          for algo in args.algos}, args.out / f"{args.tag}_curves.png", keys=CURVE_KEYS,
         band="std", smooth=5, title="SafeDrive-v1, mean ± std over seeds")

@@ -61,12 +61,7 @@ def make_env(name: str = DEFAULT_ENV, train_maps: int = DEFAULT_TRAIN_MAPS) -> E
     else:
         import envs
 
-        make = getattr(envs, "make", None)
-        if make is None:
-            raise ValueError(
-                f"env {name!r} is not available: this checkout's envs package has no make() yet; "
-                "try --env probe:costly-shortcut or --env gymnax:CartPole-v1")
-        env = make(name, num_train_maps=train_maps)
+        env = envs.make(name, num_train_maps=train_maps)
     train_params = env.default_params
     test_params = getattr(env, "test_params", train_params)
     return EnvSpec(name, env, train_params, test_params)

@@ -157,22 +157,22 @@ def main(argv: Sequence[str] | None = None) -> int:
         return policy_action(networks, state.params, obs[None], shown_policy)[0]
 
     if args.gif is not None or args.plot is not None:
-        from envs.safedrive import viewer
+        from envs.safedrive import media, trajectory_plot, viewer
 
         if args.gif is not None:
             frames = viewer.rollout_frames(spec.env, env_params, key, policy, steps=args.max_steps)
-            print(f"wrote {viewer.save_gif(frames, args.gif)} ({len(frames)} frames)")
+            print(f"wrote {media.save_gif(frames, args.gif)} ({len(frames)} frames)")
         if args.plot is not None:
             one_map = env_params.replace(
                 maps=jax.tree_util.tree_map(lambda x: x[:1], env_params.maps))
             trajectories, crashes = [], []
             for k in jax.random.split(key, args.plot_episodes):
                 states, tss = viewer.rollout(spec.env, one_map, k, policy, steps=args.max_steps)
-                xy, crash = viewer.episode_points(states, tss)
+                xy, crash = trajectory_plot.episode_points(states, tss)
                 trajectories.append(xy)
                 crashes.append(crash)
             road = viewer.pull_env(one_map.maps, 0)
-            path = viewer.plot_trajectories(road, trajectories, crashes, args.plot, title=title)
+            path = trajectory_plot.plot_trajectories(road, trajectories, crashes, args.plot, title=title)
             print(f"wrote {path}")
     if args.export_policy is not None:
         from lstc_jax.portable_policy import export_policy

@@ -21,7 +21,8 @@ from hypothesis import strategies as st
 import envs
 import envs.wrappers
 from envs.safedrive import controllers, observation, reward
-from envs.safedrive.types import FEASIBLE, INFEASIBLE, EnvConfig
+from envs.safedrive.config import EnvConfig
+from envs.safedrive.types import FEASIBLE, INFEASIBLE
 
 from env_fixtures import (ACCIDENTS_ONLY, AUTO_BATCH, CONFIG, CTRL_BATCH, EMPTY, ENV,
                           OPEN_STEPS, RESET_BATCH, auto_batch_fn, float_leaves, keys, params,

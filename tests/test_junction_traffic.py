@@ -23,7 +23,8 @@ from envs.safedrive.geometry import boxes_overlap
 from envs.safedrive.road import (NO_CONFLICT, SEG_RAMP, frenet_to_world, lane_successors,
                                  world_to_frenet)
 from envs.safedrive import road as road_mod
-from envs.safedrive.types import EnvConfig, road_of, road_view
+from envs.safedrive.config import EnvConfig
+from envs.safedrive.types import road_of, road_view
 
 FULL = envs.make("SafeDriveFull-v0")
 SCENARIO_ENVS = {name: envs.make(f"SafeDrive-{''.join(p.capitalize() for p in name.split('_'))}-v0")

@@ -16,7 +16,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from envs.safedrive import generator, road
-from envs.safedrive.types import EnvConfig, road_of
+from envs.safedrive.config import EnvConfig
+from envs.safedrive.types import road_of
 from env_fixtures import closed_form_point
 
 from env_fixtures import (CONFIG, map_row, params, reset1, segment_polygon, single_segment_road,

@@ -15,7 +15,8 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from envs.safedrive import viewer
+from envs.safedrive import media, trajectory_plot, viewer
+from lstc_jax import curves
 from envs.safedrive.road import frenet_to_world, world_to_frenet
 
 from env_fixtures import EMPTY, ENV, keys, params, reset1, step1, tree_stack
@@ -257,30 +258,30 @@ def test_pull_env_episode_points_and_gif_frame_count(empty, tmp_path):
     bank = viewer.pull_env(p.maps, 2)
     np.testing.assert_array_equal(bank.length, np.asarray(p.maps.length)[2])
 
-    xy, crashes = viewer.episode_points(stacked, stacked_ts)
+    xy, crashes = trajectory_plot.episode_points(stacked, stacked_ts)
     assert xy.shape == (6, 2) and crashes.shape == (0, 2)
     np.testing.assert_allclose(xy[4], [states[4].ego.kin.x, states[4].ego.kin.y])
     hit = np.array([False, False, True, True, False, False])
     info = stacked_ts.info.replace(crash_object=hit)
-    _, crashes = viewer.episode_points(stacked, stacked_ts.replace(info=info))
+    _, crashes = trajectory_plot.episode_points(stacked, stacked_ts.replace(info=info))
     np.testing.assert_allclose(crashes, xy[2:3])  # a held contact counts once
 
     frames = viewer.render_frames(stacked, (96, 80), "ego", hud=True)
     assert len(frames) == 6 and frames[0].shape == (80, 96, 3)
-    path = viewer.save_gif(frames, tmp_path / "roll.gif", fps=10)
+    path = media.save_gif(frames, tmp_path / "roll.gif", fps=10)
     with Image.open(path) as gif:
         assert gif.n_frames == 6
         assert gif.info["duration"] == 100
         gif.seek(5)
         last = np.asarray(gif.convert("RGB"))
     assert np.abs(last.astype(int) - frames[5].astype(int)).mean() < 3
-    if not viewer.mp4_available():
+    if not media.mp4_available():
         with pytest.raises(RuntimeError, match="imageio"):
-            viewer.save_animation(frames, tmp_path / "roll.mp4")
+            media.save_animation(frames, tmp_path / "roll.mp4")
 
 
 def test_event_onsets():
-    np.testing.assert_array_equal(viewer.event_onsets([0, 1, 1, 0, 1, 1]),
+    np.testing.assert_array_equal(trajectory_plot.event_onsets([0, 1, 1, 0, 1, 1]),
                                   [False, True, False, False, True, False])
 
 
@@ -289,8 +290,8 @@ def test_plot_trajectories_marks_crashes(empty, tmp_path):
     route = viewer.road_geometry(state.road).route
     traj = [route[::2], route[1::3] + 1.0]
     crash = [np.array([route[len(route) // 2]]), np.zeros((0, 2))]
-    with_crash = viewer.plot_trajectories(state.road, traj, crash, tmp_path / "t.png", dpi=80)
-    without = viewer.plot_trajectories(state.road, traj, [np.zeros((0, 2))] * 2,
+    with_crash = trajectory_plot.plot_trajectories(state.road, traj, crash, tmp_path / "t.png", dpi=80)
+    without = trajectory_plot.plot_trajectories(state.road, traj, [np.zeros((0, 2))] * 2,
                                        tmp_path / "u.png", dpi=80)
     for path in (with_crash, without):
         assert path.stat().st_size > 1000
@@ -320,7 +321,7 @@ def test_training_curves_two_seeds(tmp_path):
     f2 = _write_csv(tmp_path / "s2.csv", dict(common, episode_return=b, success_rate=b / 10,
                                                episode_cost=10 - b, feasible_state_rate=b / 20))
     out = tmp_path / "curves.png"
-    res = viewer.plot_training_curves([f1, f2], out)
+    res = curves.plot_training_curves([f1, f2], out)
     assert out.stat().st_size > 5000
     assert set(res) == {"episode_reward", "success_rate", "episode_cost", "feasible_rate"}
     reward = res["episode_reward"][""]
@@ -328,16 +329,16 @@ def test_training_curves_two_seeds(tmp_path):
     np.testing.assert_allclose(reward["mean"], a + 1.0)
     np.testing.assert_allclose(reward["low"], a)
     np.testing.assert_allclose(reward["high"], b)
-    std = viewer.plot_training_curves([f1, f2], out, band="std")["episode_cost"][""]
+    std = curves.plot_training_curves([f1, f2], out, band="std")["episode_cost"][""]
     np.testing.assert_allclose(std["high"] - std["mean"], 1.0)
 
     # A file without a key: skipped with a warning; the others still drawn.
     f3 = _write_csv(tmp_path / "s3.csv", dict(common, episode_return=a, success_rate=a / 10,
                                                episode_cost=10 - a))
     with pytest.warns(UserWarning, match="feasible_rate"):
-        res = viewer.plot_training_curves([f3], tmp_path / "partial.png")
+        res = curves.plot_training_curves([f3], tmp_path / "partial.png")
     assert "feasible_rate" not in res and "episode_reward" in res
     assert (tmp_path / "partial.png").stat().st_size > 5000
     # Several algorithms, one colour each.
-    res = viewer.plot_training_curves({"lstc": [f1, f2], "ppo": [f3]}, tmp_path / "cmp.png")
+    res = curves.plot_training_curves({"lstc": [f1, f2], "ppo": [f3]}, tmp_path / "cmp.png")
     assert set(res["episode_reward"]) == {"lstc", "ppo"}

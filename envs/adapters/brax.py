@@ -18,7 +18,7 @@ import jax.numpy as jnp
 from brax.envs.base import Env, State
 
 from envs.safedrive.env import SafeDriveEnv
-from envs.safedrive.types import EnvConfig
+from envs.safedrive.config import EnvConfig
 
 METRIC_FIELDS = ("crash_vehicle", "crash_object", "out_of_road", "arrive_dest", "route_completion")
 

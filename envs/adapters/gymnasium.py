@@ -28,7 +28,8 @@ from gymnasium import spaces
 from gymnasium.vector import AutoresetMode
 
 from envs.safedrive.env import SafeDriveEnv
-from envs.safedrive.types import EnvConfig, EnvParams
+from envs.safedrive.config import EnvConfig
+from envs.safedrive.types import EnvParams
 from envs.wrappers import AutoResetBatch
 
 ENV_ID = "lstc_jax/SafeDrive-v0"

@@ -60,7 +60,8 @@ import math
 
 import numpy as np
 
-from envs.safedrive.road import LINE_BROKEN, LINE_CONTINUOUS, LINE_NONE
+from envs.safedrive.road import (LINE_BROKEN, LINE_CONTINUOUS, LINE_NONE, SEG_CONNECTOR, SEG_RAMP,
+                                 SEG_ROAD, SEG_ROUNDABOUT)
 
 # Block kinds (RoadMap.block_kind). The first three are the original generator's codes.
 BLOCK_FIRST, BLOCK_STRAIGHT, BLOCK_CURVE = 0, 1, 2
@@ -71,9 +72,6 @@ BLOCK_IDS = {BLOCK_FIRST: "I", BLOCK_STRAIGHT: "S", BLOCK_CURVE: "C", BLOCK_IN_R
              BLOCK_OUT_RAMP: "R", BLOCK_ROUNDABOUT: "O", BLOCK_INTERSECTION: "X",
              BLOCK_T_INTERSECTION: "T"}
 KIND_OF_ID = {v: k for k, v in BLOCK_IDS.items()}
-
-# Segment kinds (RoadMap.seg_kind).
-SEG_PAD, SEG_ROAD, SEG_RAMP, SEG_CONNECTOR, SEG_ROUNDABOUT = -1, 0, 1, 2, 3
 
 # MetaDrive constants.
 FIRST_ENTRANCE_LENGTH = 10.0

@@ -27,8 +27,8 @@ from envs.safedrive import (contacts, dynamics, feasibility, generator, observat
                              traffic)
 from envs.safedrive.road import (LINE_CONTINUOUS, RoadMap, frenet_on_segment, frenet_to_world,
                                  localize, reference_pose, world_to_frenet)
-from envs.safedrive.types import (OBS_SIZE, EgoState, EnvConfig, EnvParams, Info, State,
-                                  road_of, road_view, validate_params)
+from envs.safedrive.config import EnvConfig, validate_params
+from envs.safedrive.types import OBS_SIZE, EgoState, EnvParams, Info, State, road_of, road_view
 
 SPAWN_LONGITUDE = 5.0
 ARRIVE_WINDOW = 5.0

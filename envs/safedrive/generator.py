@@ -50,9 +50,6 @@ from envs.safedrive.blocks import (BLOCK_CURVE, BLOCK_FIRST, BLOCK_IN_RAMP, BLOC
 from envs.safedrive.road import (LINE_BROKEN, LINE_CONTINUOUS, LINE_NONE, MAX_PREDECESSORS,
                                  MAX_SUCCESSORS, OFF_ROUTE_BLOCK_S0, SEG_PAD, SEG_ROAD, RoadMap)
 
-BLOCK_NAMES = {BLOCK_FIRST: "First", BLOCK_STRAIGHT: "Straight", BLOCK_CURVE: "Curve",
-               BLOCK_IN_RAMP: "InRamp", BLOCK_OUT_RAMP: "OutRamp", BLOCK_ROUNDABOUT: "Roundabout",
-               BLOCK_INTERSECTION: "Intersection", BLOCK_T_INTERSECTION: "TIntersection"}
 #: The default vocabulary's probabilities (MetaDrive's V2 restricted to Straight and Curve).
 BLOCK_PROBABILITIES = {BLOCK_CURVE: 0.3, BLOCK_STRAIGHT: 0.1}
 #: MetaDrive's ``BLOCK_TYPE_DISTRIBUTION_V2`` (blocks with probability 0 left out).

@@ -33,7 +33,8 @@ import jax.numpy as jnp
 
 from envs.safedrive import dynamics, generator
 from envs.safedrive.road import RoadMap, frenet_to_world
-from envs.safedrive.types import CONES_PER_SCENE, EnvConfig, EnvParams, StaticObjects, TrafficState
+from envs.safedrive.config import EnvConfig
+from envs.safedrive.types import CONES_PER_SCENE, EnvParams, StaticObjects, TrafficState
 
 #: MetaDrive's ``TrafficObjectManager``: ``if rand() > PROHIBIT_SCENE_PROB (0.67)`` the taper.
 CONE_SCENE_PROB = 1.0 - 0.67
