@@ -88,7 +88,11 @@ def test_constraints_lower_the_cost_of_the_costly_shortcut():
     for algo in ("ppo", "ppo_lag", "cppo_pid", "trpo_lag", "lstc"):
         config = for_algo(algo, num_envs=32, rollout_length=16, num_epochs=4,
                           num_minibatches=4)
-        _, history = train(make_trainer(config, env, env.default_params), Hyperparams(cost_limit=1.0), 150)
+        # alpha_l 0.1: Adam moves lambda_l by about alpha_l per iteration, and it must pass ~2
+        # before the policy has settled in the fast lane (at 0.025 it reached 3.7 only by
+        # iteration 150, when every Lagrangian learner here still took the shortcut).
+        hparams = Hyperparams(cost_limit=1.0, alpha_l=0.1)
+        _, history = train(make_trainer(config, env, env.default_params), hparams, 150)
         final[algo] = (history[-1]["episode_cost"], history[-1]["episode_reward"])
     ppo_cost = final["ppo"][0]
     assert ppo_cost > 8.0, final  # the unconstrained optimum takes the fast, costly lane
