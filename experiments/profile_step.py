@@ -58,7 +58,7 @@ def main(argv=None) -> int:
     import envs
     from envs.safedrive import contacts, dynamics, feasibility, observation, traffic
     from envs.safedrive.road import localize, world_to_frenet
-    from envs.safedrive.types import road_view
+    from envs.safedrive.types import Boxes, road_view
 
     env = envs.make(args.env)
     p = env.default_params
@@ -84,10 +84,10 @@ def main(argv=None) -> int:
         xy = jnp.stack([st.ego.kin.x, st.ego.kin.y])
         fr = world_to_frenet(road, xy)
         e = st.ego
-        return traffic.step_traffic(st.traffic, st.objects, road, e.route_pos, e.seg, e.s, e.d, fr,
-                                    e.kin.speed, e.spec.length, e.spec.width,
-                                    p.traffic_speed_kmh, p.dynamics, st.step,
-                                    junctions=c.junctions)
+        ego = traffic.EgoOnRoad(route_pos=e.route_pos, seg=e.seg, s=e.s, d=e.d, frenet=fr,
+                                speed=e.kin.speed, length=e.spec.length, width=e.spec.width)
+        return traffic.step_traffic(st.traffic, st.objects, road, ego, p.traffic_speed_kmh,
+                                    p.dynamics, st.step, junctions=c.junctions)
 
     def stage_collisions(st, a):
         return contacts.detect(st.ego.kin, st.ego.spec, st.traffic, st.objects)
@@ -100,10 +100,9 @@ def main(argv=None) -> int:
 
     def stage_ttc(st, a):
         kin, o = st.ego.kin, st.objects
-        bxy, bh, bl, bw, bs, bv = observation.all_boxes(st.traffic, o)
-        return feasibility.min_ttc(jnp.stack([kin.x, kin.y]), kin.heading, kin.speed,
-                                   st.ego.spec.length, st.ego.spec.width, bxy, bh, bl, bw, bs, bv,
-                                   o.circle_xy, o.circle_radius, o.circle_valid, p.lidar_range)
+        ego = Boxes(xy=jnp.stack([kin.x, kin.y]), heading=kin.heading, length=st.ego.spec.length,
+                    width=st.ego.spec.width, speed=kin.speed, valid=jnp.bool_(True))
+        return feasibility.min_ttc(ego, observation.all_boxes(st.traffic, o), o, p.lidar_range)
 
     def stage_observation(st, a):
         road = road_view(p.maps, st.map_index)

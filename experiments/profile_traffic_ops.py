@@ -81,10 +81,11 @@ def main(argv=None) -> int:
         road = road_view(p.maps, st.map_index)
         e = st.ego
         far = (jnp.zeros(road.length.shape), jnp.zeros(road.length.shape))
-        return traffic.step_traffic(st.traffic, st.objects, road, e.route_pos, e.seg, e.s, e.d,
-                                    far, e.kin.speed, e.spec.length, e.spec.width,
-                                    p.traffic_speed_kmh, p.dynamics, st.step,
-                                    junctions=c.junctions, branching=c.branching)
+        ego = traffic.EgoOnRoad(route_pos=e.route_pos, seg=e.seg, s=e.s, d=e.d, frenet=far,
+                                speed=e.kin.speed, length=e.spec.length, width=e.spec.width)
+        return traffic.step_traffic(st.traffic, st.objects, road, ego, p.traffic_speed_kmh,
+                                    p.dynamics, st.step, junctions=c.junctions,
+                                    branching=c.branching)
 
     compiled = jax.jit(jax.vmap(stage)).lower(states).compile()
     best = _best(compiled, (states,), args.repeats)

@@ -20,10 +20,8 @@ import numpy as np
 import envs
 from envs.safedrive import traffic as tr
 from envs.safedrive.geometry import boxes_overlap
-from envs.safedrive.road import world_to_frenet
 from experiments.reproduce_paper import _commit
 
-FAR_AWAY = jnp.array([1.0e5, 1.0e5])
 STILL_SPEED = 0.1  # m/s
 LANE_CHANGE_OFFSET = 0.2  # m from the target lane's centre
 
@@ -32,10 +30,8 @@ def rollout(env, params, num_envs: int, steps: int, seed: int):
     """Traffic-only rollout: per step (T, E) overlap counts, and the final (E, K) traffic."""
 
     def one_step(state, t):
-        cars = tr.step_traffic(state.traffic, state.objects, state.road, jnp.int32(10_000),
-                               jnp.int32(-1), jnp.float32(0), jnp.float32(0),
-                               world_to_frenet(state.road, FAR_AWAY), jnp.float32(0),
-                               jnp.float32(4.5), jnp.float32(2.0), params.traffic_speed_kmh,
+        cars = tr.step_traffic(state.traffic, state.objects, state.road,
+                               tr.absent_ego(state.road), params.traffic_speed_kmh,
                                params.dynamics, t, junctions=env.config.junctions)
         overlap = boxes_overlap(cars.xy[:, None], cars.heading[:, None],
                                 cars.spec.length[:, None], cars.spec.width[:, None],

@@ -37,12 +37,8 @@ FAR_AWAY = jnp.array([1.0e5, 1.0e5])
 
 def step_traffic_alone(state, p, t, junctions):
     """One traffic step with the ego parked far off the map and every block triggered."""
-    return tr.step_traffic(state.traffic, state.objects, state.road, jnp.int32(10_000),
-                           jnp.int32(-1), jnp.float32(0), jnp.float32(0),
-                           world_to_frenet(state.road, FAR_AWAY),
-                           jnp.float32(0), jnp.float32(4.5), jnp.float32(2.0),
-                           p.traffic_speed_kmh, p.dynamics, t,
-                           junctions=junctions)
+    return tr.step_traffic(state.traffic, state.objects, state.road, tr.absent_ego(state.road),
+                           p.traffic_speed_kmh, p.dynamics, t, junctions=junctions)
 
 
 # ------------------------------------------------------------------ config and registration
@@ -137,10 +133,8 @@ def test_chain_maps_plan_and_drive_as_the_general_rules():
         def run(branching):
             def step(state, t):
                 cars = tr.step_traffic(
-                    state.traffic, state.objects, state.road, jnp.int32(10_000), jnp.int32(-1),
-                    jnp.float32(0), jnp.float32(0), world_to_frenet(state.road, FAR_AWAY),
-                    jnp.float32(0), jnp.float32(4.5), jnp.float32(2.0), p.traffic_speed_kmh,
-                    p.dynamics, t, junctions=False, branching=branching)
+                    state.traffic, state.objects, state.road, tr.absent_ego(state.road),
+                    p.traffic_speed_kmh, p.dynamics, t, junctions=False, branching=branching)
                 return state.replace(traffic=cars), None
             return jax.vmap(lambda s: jax.lax.scan(step, s, jnp.arange(150))[0].traffic)(states)
         return run(True), run(False)
@@ -255,7 +249,9 @@ def _traffic_only_rollout(name: str, density: float = 0.12):
     return env.with_road(states, p), tuple(np.asarray(x) for x in out)
 
 
-@pytest.mark.parametrize("name", ["full", "intersection", "roundabout", "in_ramp"])
+# "full" holds every block kind; the single-scenario banks run with the slow tests (CI time).
+@pytest.mark.parametrize("name", ["full"] + [pytest.param(n, marks=pytest.mark.slow)
+                                             for n in ("intersection", "roundabout", "in_ramp")])
 def test_traffic_does_not_overlap_and_leaves_the_map(name):
     states, (overlaps, valid, seg, speed) = _traffic_only_rollout(name)
     assert valid[:, 0].sum() >= 3 * TRAFFIC_BATCH  # there was traffic
@@ -408,13 +404,13 @@ def test_a_car_never_waits_for_the_ego_queued_behind_it():
         ego_s = car_s - 0.5 * t.spec.length[0] - 2.0 - 2.25
         ego_xy, _ = frenet_to_world(road, seg, ego_s, d)
         ego_xy = jnp.where(with_ego, ego_xy, FAR_AWAY)
-        ego_frenet = world_to_frenet(road, ego_xy)
+        ego = tr.EgoOnRoad(route_pos=jnp.int32(10_000), seg=jnp.where(with_ego, seg, -1),
+                           s=ego_s, d=d, frenet=world_to_frenet(road, ego_xy),
+                           speed=jnp.float32(0), length=jnp.float32(4.5), width=jnp.float32(2.0))
 
         def step(cars, i):
-            cars = tr.step_traffic(cars, state.objects, road, jnp.int32(10_000),
-                                   jnp.where(with_ego, seg, -1), ego_s, d, ego_frenet,
-                                   jnp.float32(0), jnp.float32(4.5), jnp.float32(2.0),
-                                   p.traffic_speed_kmh, p.dynamics, i, junctions=True)
+            cars = tr.step_traffic(cars, state.objects, road, ego, p.traffic_speed_kmh,
+                                   p.dynamics, i, junctions=True)
             return cars, cars.speed[0] * p.dynamics.dt
         return jnp.sum(jax.lax.scan(step, t, jnp.arange(12))[1])
 
@@ -452,7 +448,10 @@ def test_scripted_controller_reaches_the_destination_on_random_full_maps():
     assert arrived.mean() >= 0.95, np.flatnonzero(~arrived)
 
 
-@pytest.mark.parametrize("name", sorted(generator.SCENARIOS))
+# The two junction scenarios in the default suite, the ramp and the sharp curve with the slow tests.
+@pytest.mark.parametrize("name", [n if n in ("roundabout", "intersection")
+                                  else pytest.param(n, marks=pytest.mark.slow)
+                                  for n in sorted(generator.SCENARIOS)])
 def test_scripted_controller_reaches_the_destination_on_every_scenario(name):
     env = SCENARIO_ENVS[name]
     c = env.config

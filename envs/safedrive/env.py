@@ -21,6 +21,7 @@ import functools
 import jax
 import jax.numpy as jnp
 import numpy as np
+from flax import struct
 
 from envs.core import Environment, TimeStep
 from envs.safedrive import (contacts, dynamics, feasibility, generator, observation, reward, scene,
@@ -28,7 +29,20 @@ from envs.safedrive import (contacts, dynamics, feasibility, generator, observat
 from envs.safedrive.road import (LINE_CONTINUOUS, RoadMap, frenet_on_segment, frenet_to_world,
                                  localize, reference_pose, world_to_frenet)
 from envs.safedrive.config import EnvConfig, validate_params
-from envs.safedrive.types import OBS_SIZE, EgoState, EnvParams, Info, State, road_of, road_view
+from envs.safedrive.types import (OBS_SIZE, Boxes, EgoState, EnvParams, Info, State, road_of,
+                                  road_view)
+
+@struct.dataclass
+class StepEvents:
+    """What happened in a step (() each): the contacts, the road exit, the arrival, and how many
+    action entries were non-finite."""
+
+    crash_vehicle: jax.Array
+    crash_object: jax.Array
+    out_of_road: jax.Array
+    arrive: jax.Array
+    nonfinite_action: jax.Array
+
 
 SPAWN_LONGITUDE = 5.0
 ARRIVE_WINDOW = 5.0
@@ -142,8 +156,9 @@ class SafeDriveEnv(Environment[State, EnvParams]):
         cars = cars.replace(lane_change_phase=jax.random.randint(
             k_phase, cars.lane_change_phase.shape, 0, traffic.LANE_CHANGE_FREQ))
         zero = jnp.bool_(False)
-        info, obs = self._observe(road, ego, cars, objects, params, zero, zero, zero, zero,
-                                  jnp.int32(0), map_index, jnp.int32(0))
+        info, obs = self._observe(road, ego, cars, objects, params,
+                                  StepEvents(zero, zero, zero, zero, jnp.int32(0)), map_index,
+                                  jnp.int32(0))
         state = State(ego=ego, traffic=cars, objects=objects, info=info, step=jnp.int32(0),
                       map_index=map_index, key=k_next)
         ts = TimeStep(obs=obs, reward=jnp.float32(0.0), cost=jnp.float32(0.0),
@@ -169,11 +184,12 @@ class SafeDriveEnv(Environment[State, EnvParams]):
         ego_frenet = world_to_frenet(road, new_xy)  # (S,) each: localisation and traffic share it
         loc = localize(road, new_xy, jnp.stack([ego.seg, next_seg]), frenet=ego_frenet)
 
-        cars = traffic.step_traffic(
-            state.traffic, state.objects, road, ego.route_pos, loc.seg, loc.s, loc.d, ego_frenet,
-            kin.speed, ego.spec.length, ego.spec.width, params.traffic_speed_kmh, params.dynamics,
-            state.step,
-            junctions=c.junctions, branching=c.branching)
+        ego_on_road = traffic.EgoOnRoad(
+            route_pos=ego.route_pos, seg=loc.seg, s=loc.s, d=loc.d, frenet=ego_frenet,
+            speed=kin.speed, length=ego.spec.length, width=ego.spec.width)
+        cars = traffic.step_traffic(state.traffic, state.objects, road, ego_on_road,
+                                    params.traffic_speed_kmh, params.dynamics, state.step,
+                                    junctions=c.junctions, branching=c.branching)
 
         rolled = contacts.roll(state.objects, params.dynamics.dt)
         hit = contacts.detect(kin, ego.spec, cars, rolled)
@@ -213,8 +229,8 @@ class SafeDriveEnv(Environment[State, EnvParams]):
         new_ego = EgoState(kin=kin, seg=seg, s=s, d=d, route_pos=route_pos, last_action=action,
                            prev_heading=old.heading, spec=ego.spec)
         step_count = state.step + 1
-        info, obs = self._observe(road, new_ego, cars, objects, params, crash_vehicle,
-                                  crash_object, out_of_road, arrive, nonfinite, state.map_index,
+        events = StepEvents(crash_vehicle, crash_object, out_of_road, arrive, nonfinite)
+        info, obs = self._observe(road, new_ego, cars, objects, params, events, state.map_index,
                                   step_count)
         terminated = arrive | out_of_road
         truncated = ~terminated & (step_count >= params.horizon)
@@ -240,8 +256,7 @@ class SafeDriveEnv(Environment[State, EnvParams]):
         beyond_right = (jnp.max(corner_d) > road.road_width[seg]) & (road.right_line[seg] == LINE_CONTINUOUS)
         return beyond_left | beyond_right
 
-    def _observe(self, road, ego, cars, objects, params, crash_vehicle, crash_object, out_of_road,
-                 arrive, nonfinite, map_index, step_count):
+    def _observe(self, road, ego, cars, objects, params, events: StepEvents, map_index, step_count):
         kin = ego.kin
         xy = jnp.stack([kin.x, kin.y])
         ego_obs = observation.ego_features(road, ego.seg, ego.s, ego.d, kin.heading, kin.speed,
@@ -252,27 +267,26 @@ class SafeDriveEnv(Environment[State, EnvParams]):
                                           self.config.num_lidar_rays, params.lidar_range)
         obs = jnp.concatenate([ego_obs, navi, scan]).astype(jnp.float32)
 
-        box_xy, box_heading, box_length, box_width, box_speed, box_valid = boxes
-        ttc = feasibility.min_ttc(xy, kin.heading, kin.speed, ego.spec.length, ego.spec.width,
-                                  box_xy, box_heading, box_length, box_width, box_speed, box_valid,
-                                  objects.circle_xy, objects.circle_radius, objects.circle_valid,
-                                  params.lidar_range)
+        ego_box = Boxes(xy=xy, heading=kin.heading, length=ego.spec.length,
+                        width=ego.spec.width, speed=kin.speed, valid=jnp.bool_(True))
+        ttc = feasibility.min_ttc(ego_box, boxes, objects, params.lidar_range)
         _, lane_heading = reference_pose(road, ego.seg, ego.s)
         rel_heading = dynamics.wrap_angle(kin.heading - lane_heading)
         width = road.road_width[ego.seg]
         label = feasibility.label(params, kin.speed, ttc, rel_heading, ego.d, width - ego.d, width,
-                                  ego.spec.width, crash_vehicle | crash_object, out_of_road, arrive)
+                                  ego.spec.width, events.crash_vehicle | events.crash_object,
+                                  events.out_of_road, events.arrive)
         total = road.route_s0[road.route_length - 1] + road.length[road.route[road.route_length - 1]]
         # Along the route: on the ego's route segment (off the route: the last one it reached).
         route_seg = road.route[ego.route_pos]
         s_on_route = jnp.where(road.seg_route_pos[ego.seg] >= 0, ego.s,
                                frenet_on_segment(road, route_seg, xy)[0])
         done_s = road.route_s0[ego.route_pos] + jnp.clip(s_on_route, 0.0, road.length[route_seg])
-        info = Info(crash_vehicle=crash_vehicle, crash_object=crash_object, out_of_road=out_of_road,
-                    arrive_dest=arrive,
+        info = Info(crash_vehicle=events.crash_vehicle, crash_object=events.crash_object,
+                    out_of_road=events.out_of_road, arrive_dest=events.arrive,
                     route_completion=jnp.clip(done_s / total, 0.0, 1.0).astype(jnp.float32),
                     feasibility=label, min_ttc=ttc.astype(jnp.float32),
                     speed_kmh=(kin.speed * 3.6).astype(jnp.float32),
-                    nonfinite_action=nonfinite, map_index=map_index.astype(jnp.int32),
+                    nonfinite_action=events.nonfinite_action, map_index=map_index.astype(jnp.int32),
                     step=step_count)
         return info, obs

@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
-from envs.safedrive.types import FEASIBLE, INFEASIBLE, UNLABELLED
+from envs.safedrive.types import FEASIBLE, INFEASIBLE, UNLABELLED, Boxes, StaticObjects
 
 TTC_CAP = 1000.0  # seconds
 
@@ -54,26 +54,25 @@ def circle_ttc(px, py, vx, vy, radius_sum):
     return jnp.where(c <= 0.0, 0.0, jnp.where(hits, t, jnp.inf))
 
 
-def min_ttc(ego_xy, ego_heading, ego_speed, ego_length, ego_width, box_xy, box_heading,
-            box_length, box_width, box_speed, box_valid, circle_xy, circle_radius, circle_valid,
-            max_range):
-    """Minimum TTC (s) of the ego against K boxes (moving along their heading) and M circles,
-    capped at ``TTC_CAP`` (nothing approaching) so the state stays finite.
-
-    Shapes: ego scalars and ``ego_xy`` (2,); boxes (K, 2) / (K,); circles (M, 2) / (M,).
-    """
-    ex, ey, er = box_circles(ego_xy[0], ego_xy[1], ego_heading, ego_length, ego_width)  # (2,)
+def min_ttc(ego: Boxes, boxes: Boxes, objects: StaticObjects, max_range):
+    """Minimum TTC (s) of the ``ego`` (one box, moving along its heading) against ``boxes``
+    (N,) and the objects' circles, capped at ``TTC_CAP`` (nothing approaching) so the state stays
+    finite; objects further than ``max_range`` (m) are ignored."""
+    ego_xy, ego_heading, ego_speed = ego.xy, ego.heading, ego.speed
+    box_xy, box_heading, box_speed = boxes.xy, boxes.heading, boxes.speed
+    circle_xy, circle_radius = objects.circle_xy, objects.circle_radius
+    ex, ey, er = box_circles(ego_xy[0], ego_xy[1], ego_heading, ego.length, ego.width)  # (2,)
     evx, evy = ego_speed * jnp.cos(ego_heading), ego_speed * jnp.sin(ego_heading)
-    bx, by, br = box_circles(box_xy[:, 0], box_xy[:, 1], box_heading, box_length, box_width)
+    bx, by, br = box_circles(box_xy[:, 0], box_xy[:, 1], box_heading, boxes.length, boxes.width)
     bvx, bvy = box_speed * jnp.cos(box_heading), box_speed * jnp.sin(box_heading)
-    near_box = box_valid & ((box_xy[:, 0] - ego_xy[0]) ** 2 + (box_xy[:, 1] - ego_xy[1]) ** 2
-                            <= max_range**2)
+    near_box = boxes.valid & ((box_xy[:, 0] - ego_xy[0]) ** 2 + (box_xy[:, 1] - ego_xy[1]) ** 2
+                              <= max_range**2)
     # (ego circle, box circle, K)
     t_box = circle_ttc(bx[None, :, :] - ex[:, None, None], by[None, :, :] - ey[:, None, None],
                        (bvx - evx)[None, None, :], (bvy - evy)[None, None, :], (br + er)[None, None, :])
     t_box = jnp.min(jnp.where(near_box[None, None, :], t_box, jnp.inf), initial=jnp.inf)
     cx, cy = circle_xy[:, 0], circle_xy[:, 1]
-    near_circle = circle_valid & ((cx - ego_xy[0]) ** 2 + (cy - ego_xy[1]) ** 2 <= max_range**2)
+    near_circle = objects.circle_valid & ((cx - ego_xy[0]) ** 2 + (cy - ego_xy[1]) ** 2 <= max_range**2)
     t_circle = circle_ttc(cx[None, :] - ex[:, None], cy[None, :] - ey[:, None], -evx, -evy,
                           (circle_radius + er)[None, :])
     t_circle = jnp.min(jnp.where(near_circle[None, :], t_circle, jnp.inf), initial=jnp.inf)

@@ -26,6 +26,7 @@ import jax.numpy as jnp
 
 from envs.safedrive import lidar
 from envs.safedrive.road import RoadMap, radius_at, reference_pose
+from envs.safedrive.types import Boxes
 
 EDGE_NORM = 18.0  # (MAX_LANE_NUM + 1) * MAX_LANE_WIDTH in MetaDrive
 LANE_OFFSET_NORM = 4.5  # MAX_LANE_WIDTH
@@ -96,20 +97,18 @@ def navigation_features(road: RoadMap, route_pos, xy, heading):
                             _checkpoint_features(road, seg_next, xy, heading)])
 
 
-def all_boxes(traffic, objects):
-    """Every box of the scene, traffic cars first, then broken-down cars and barriers:
-    ``(xy (N, 2), heading, length, width, speed, valid)``, each (N,) but ``xy``."""
-    return (jnp.concatenate([traffic.xy, objects.box_xy]),
-            jnp.concatenate([traffic.heading, objects.box_heading]),
-            jnp.concatenate([traffic.spec.length, objects.box_length]),
-            jnp.concatenate([traffic.spec.width, objects.box_width]),
-            jnp.concatenate([traffic.speed, jnp.zeros_like(objects.box_length)]),
-            jnp.concatenate([traffic.valid, objects.box_valid]))
+def all_boxes(traffic, objects) -> Boxes:
+    """Every box of the scene (N,), traffic cars first, then broken-down cars and barriers."""
+    return Boxes(xy=jnp.concatenate([traffic.xy, objects.box_xy]),
+                 heading=jnp.concatenate([traffic.heading, objects.box_heading]),
+                 length=jnp.concatenate([traffic.spec.length, objects.box_length]),
+                 width=jnp.concatenate([traffic.spec.width, objects.box_width]),
+                 speed=jnp.concatenate([traffic.speed, jnp.zeros_like(objects.box_length)]),
+                 valid=jnp.concatenate([traffic.valid, objects.box_valid]))
 
 
-def lidar_features(xy, heading, boxes, objects, num_rays: int, max_range):
+def lidar_features(xy, heading, boxes: Boxes, objects, num_rays: int, max_range):
     """(num_rays,) lidar over ``boxes`` (from :func:`all_boxes`) and the objects' circles."""
-    box_xy, box_heading, box_length, box_width, _, box_valid = boxes
-    return lidar.lidar_scan(xy, heading, box_xy, box_heading, box_length, box_width, box_valid,
-                            objects.circle_xy, objects.circle_radius, objects.circle_valid,
-                            num_rays=num_rays, max_range=max_range)
+    return lidar.lidar_scan(xy, heading, boxes.xy, boxes.heading, boxes.length, boxes.width,
+                            boxes.valid, objects.circle_xy, objects.circle_radius,
+                            objects.circle_valid, num_rays=num_rays, max_range=max_range)

@@ -59,7 +59,7 @@ from flax import struct
 from envs.safedrive import dynamics, fastmath
 from envs.safedrive.road import (LINE_BROKEN, NO_CONFLICT, RoadMap, frenet_to_world,
                                  junction_clear_at, lane_ends, lane_predecessors,
-                                 lane_successors)
+                                 lane_successors, world_to_frenet)
 from envs.safedrive.types import StaticObjects, TrafficState
 
 LOOK_AHEAD = 30.0
@@ -200,8 +200,37 @@ def plan_chain(road: RoadMap, seg: jax.Array, lane: jax.Array) -> LanePlan:
                     stop=jnp.full(seg.shape, jnp.inf, jnp.float32))
 
 
-def _obstacles(traffic: TrafficState, objects: StaticObjects, ego_seg, ego_s, ego_d, ego_speed,
-               ego_width):
+@struct.dataclass
+class EgoOnRoad:
+    """What traffic knows of the ego (all () but ``frenet``).
+
+    Attributes:
+      route_pos: int32 index of its segment in the route.
+      seg, s, d: its segment and Frenet coordinates there (m).
+      frenet: its ``(s, d)`` on every segment, (S,) each (``road.world_to_frenet``).
+      speed: m/s; length, width: m.
+    """
+
+    route_pos: jax.Array
+    seg: jax.Array
+    s: jax.Array
+    d: jax.Array
+    frenet: tuple
+    speed: jax.Array
+    length: jax.Array
+    width: jax.Array
+
+
+def absent_ego(road: RoadMap) -> EgoOnRoad:
+    """An ego parked far off the map, past every trigger: traffic then drives alone (tests and
+    traffic statistics)."""
+    far = jnp.array([1.0e5, 1.0e5])
+    return EgoOnRoad(route_pos=jnp.int32(10_000), seg=jnp.int32(-1), s=jnp.float32(0.0),
+                     d=jnp.float32(0.0), frenet=world_to_frenet(road, far),
+                     speed=jnp.float32(0.0), length=jnp.float32(4.5), width=jnp.float32(2.0))
+
+
+def _obstacles(traffic: TrafficState, objects: StaticObjects, ego: EgoOnRoad):
     """Everything a car may follow, as flat arrays (N,) with N = K + 2 * NB + 1: segment, s (m),
     lateral centre d (m), lateral half width (m), speed (m/s), valid.
 
@@ -225,12 +254,12 @@ def _obstacles(traffic: TrafficState, objects: StaticObjects, ego_seg, ego_s, eg
     def cat(*xs, dtype=jnp.float32):
         return jnp.concatenate([jnp.atleast_1d(x).astype(dtype) for x in xs])
 
-    seg = cat(traffic.seg, objects.box_seg, jnp.where(scene_valid, scene_seg, -1), ego_seg,
+    seg = cat(traffic.seg, objects.box_seg, jnp.where(scene_valid, scene_seg, -1), ego.seg,
               dtype=jnp.int32)
-    s = cat(traffic.s, objects.box_s, jnp.where(scene_valid, scene_s, 0.0), ego_s)
-    d = cat(traffic.d, objects.box_d, scene_d, ego_d)
-    half_wid = cat(0.5 * traffic.spec.width, 0.5 * objects.box_width, scene_hw, 0.5 * ego_width)
-    speed = cat(traffic.speed, jnp.zeros(nb), jnp.zeros(nb), ego_speed)
+    s = cat(traffic.s, objects.box_s, jnp.where(scene_valid, scene_s, 0.0), ego.s)
+    d = cat(traffic.d, objects.box_d, scene_d, ego.d)
+    half_wid = cat(0.5 * traffic.spec.width, 0.5 * objects.box_width, scene_hw, 0.5 * ego.width)
+    speed = cat(traffic.speed, jnp.zeros(nb), jnp.zeros(nb), ego.speed)
     valid = jnp.concatenate([traffic.valid, objects.box_valid, scene_valid, jnp.ones(1, bool)])
     return seg, s, d, half_wid, speed, valid
 
@@ -380,8 +409,8 @@ def ego_in_path(road: RoadMap, plan: LanePlan, own_pos, lane_width, target_lane,
 
 
 def _junction_rules(road, plan, traffic, own_pos, dist_to_next, occupied, request, lane_width,
-                    half_width, follows, stop_dist, front_dist, front_speed, ego_seg, ego_s,
-                    ego_d, ego_frenet, ego_speed, ego_length, ego_width, dyn_params):
+                    half_width, follows, stop_dist, front_dist, front_speed, ego: EgoOnRoad,
+                    dyn_params):
     """``stop_dist``, ``front_dist``, ``front_speed`` (K,) with the junction reservation (over
     ``junction_lanes``' ``occupied`` and ``request``) and the ego on overlapping junction
     segments taken in.
@@ -397,39 +426,38 @@ def _junction_rules(road, plan, traffic, own_pos, dist_to_next, occupied, reques
     chosen = sel[None, :] == jnp.arange(K)[:, None]  # (K, J)
     half_length = 0.5 * traffic.spec.length
     brake = -dynamics.longitudinal_accel(traffic.speed, -1.0, traffic.spec, dyn_params)
-    ego_row = jnp.maximum(ego_seg, 0)
+    ego_row = jnp.maximum(ego.seg, 0)
     ego_first = road.junction_first[ego_row]
-    ego_lane = jnp.clip(jnp.floor(ego_d / road.lane_width[ego_row]), 0,
+    ego_lane = jnp.clip(jnp.floor(ego.d / road.lane_width[ego_row]), 0,
                         road.num_lanes[ego_row] - 1).astype(jnp.int32)
-    ego_lane_id = jnp.where((ego_seg >= 0) & (ego_first >= 0), ego_first + ego_lane, -1)
+    ego_lane_id = jnp.where((ego.seg >= 0) & (ego_first >= 0), ego_first + ego_lane, -1)
     rear_s = traffic.s - half_length / plan.scale[:, 1]
     brake = jnp.maximum(brake, 0.5)
     # An ego queued behind a car in its lane is never in that car's way (cars behind one another
     # are left to the lane logic, as ``follows`` does for two cars): a car that waited for it
     # stood before its junction lane with the ego pressed against its rear for good.
-    ego_s_here, ego_d_here = ego_frenet[0][traffic.seg], ego_frenet[1][traffic.seg]
+    ego_s_here, ego_d_here = ego.frenet[0][traffic.seg], ego.frenet[1][traffic.seg]
     ego_behind = ((jnp.abs(ego_d_here - traffic.d) < 0.5 * lane_width)
                   & (ego_s_here < traffic.s) & (ego_s_here > traffic.s - LOOK_AHEAD))
     wait = junction_wait(
         road, occupied[sel], request[sel], rear_s[sel],
         dist_to_next[sel], half_length[sel], traffic.speed[sel], brake[sel],
-        follows[sel][:, sel], ego_lane_id, ego_s - 0.5 * ego_length,
+        follows[sel][:, sel], ego_lane_id, ego.s - 0.5 * ego.length,
         follows[sel, -1] | (traffic.pushed_by_ego | ego_behind)[sel])  # the ego: last obstacle
     # Back to slots, +inf off the selection: a one-hot min (cheaper than a scatter).
     wait = jnp.min(jnp.where(chosen, wait[None, :], jnp.inf), axis=1)
     left_out = (request >= 0) & ~jnp.any(chosen, axis=1)
     stop_dist = jnp.minimum(stop_dist, jnp.where(left_out, dist_to_next, wait))
     ego_ahead = ego_in_path(road, plan, own_pos, lane_width, traffic.target_lane, half_width,
-                            ego_frenet, 0.5 * ego_width)
+                            ego.frenet, 0.5 * ego.width)
     ego_ahead = jnp.where(traffic.pushed_by_ego, jnp.inf, ego_ahead)
     nearer = ego_ahead < front_dist
     return (stop_dist, jnp.where(nearer, ego_ahead, front_dist),
-            jnp.where(nearer, ego_speed, front_speed))
+            jnp.where(nearer, ego.speed, front_speed))
 
 
-def step_traffic(traffic: TrafficState, objects: StaticObjects, road: RoadMap, ego_route_pos,
-                 ego_seg, ego_s, ego_d, ego_frenet, ego_speed, ego_length, ego_width, target_kmh,
-                 dyn_params, step, junctions: bool = False,
+def step_traffic(traffic: TrafficState, objects: StaticObjects, road: RoadMap, ego: EgoOnRoad,
+                 target_kmh, dyn_params, step, junctions: bool = False,
                  branching: bool = True) -> TrafficState:
     """Advance every traffic car by one control step (``step``: the env's step counter).
 
@@ -439,13 +467,12 @@ def step_traffic(traffic: TrafficState, objects: StaticObjects, road: RoadMap, e
     chain of equal-lane segments (Straight/Curve banks), so lane plans are the next rows
     (``plan_chain``) and there are no lane ends or forced merges.
 
-    The ego: its route position, segment and Frenet ``(s, d)`` there (``ego_seg``, ``ego_s``,
-    ``ego_d``, ()), its ``(s, d)`` on every segment (``ego_frenet``, (S,) each, from
-    ``road.world_to_frenet``), speed (m/s), length and width (m)."""
+    ``ego``: where the ego is and how fast (``EgoOnRoad``); ``target_kmh``: the IDM target
+    speed."""
     K = traffic.seg.shape[0]
     # Trigger: a block's cars start once the ego reaches the road leading into the block.
     trigger_seg = road.block_last_seg[jnp.maximum(traffic.block - 1, 0)]
-    triggered = ego_route_pos >= road.seg_route_pos[trigger_seg]
+    triggered = ego.route_pos >= road.seg_route_pos[trigger_seg]
     active = traffic.valid & (traffic.active | triggered)
 
     w = road.lane_width[traffic.seg]
@@ -459,7 +486,7 @@ def step_traffic(traffic: TrafficState, objects: StaticObjects, road: RoadMap, e
     own_pos = traffic.s * plan.scale[:, 1]
 
     obs_seg, obs_s, obs_d, half_wid, speed, valid = _obstacles(
-        traffic, objects, ego_seg, ego_s, ego_d, ego_speed, ego_width)
+        traffic, objects, ego)
     target_d = (traffic.target_lane + 0.5) * w
     # The lateral band a car occupies: its body, widened to its target lane while it changes.
     lo = jnp.minimum(traffic.d, target_d) - hw
@@ -499,8 +526,7 @@ def step_traffic(traffic: TrafficState, objects: StaticObjects, road: RoadMap, e
         near_junction = (occupied >= 0) | (request >= 0)
         stop_dist, front_dist, front_speed = _junction_rules(
             road, plan, traffic, own_pos, dist_to_next, occupied, request, w, hw, in_front & own,
-            stop_dist, front_dist, front_speed, ego_seg, ego_s, ego_d, ego_frenet, ego_speed,
-            ego_length, ego_width, dyn_params)
+            stop_dist, front_dist, front_speed, ego, dyn_params)
     stop_dist = jnp.where(stop_dist <= LOOK_AHEAD, jnp.maximum(stop_dist, 0.1), jnp.inf)
     wall = stop_dist < front_dist
     front_dist = jnp.where(wall, stop_dist, front_dist)

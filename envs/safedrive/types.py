@@ -68,6 +68,20 @@ class EnvParams:
 
 
 @struct.dataclass
+class Boxes:
+    """Oriented boxes moving along their heading: ``xy`` (N, 2) centres (m), ``heading`` (N,)
+    rad, ``length``, ``width`` (N,) m, ``speed`` (N,) m/s, ``valid`` (N,) bool (one box: scalar
+    fields and ``xy`` (2,))."""
+
+    xy: jax.Array
+    heading: jax.Array
+    length: jax.Array
+    width: jax.Array
+    speed: jax.Array
+    valid: jax.Array
+
+
+@struct.dataclass
 class EgoState:
     """The ego car.
 
