@@ -12,6 +12,7 @@ from typing import Any
 
 import jax
 import jax.numpy as jnp
+import msgpack
 import numpy as np
 from flax import serialization
 
@@ -59,10 +60,24 @@ def has_checkpoint(directory: Path) -> bool:
     return (Path(directory) / CHECKPOINT_NAME).is_file()
 
 
+def read_payload(directory: Path) -> dict[str, Any]:
+    """The stored ``{"state": ..., "meta": ...}``; ``ValueError`` naming the file when it cannot
+    be read (truncated, corrupt, or not a checkpoint)."""
+    path = Path(directory) / CHECKPOINT_NAME
+    try:
+        payload = serialization.msgpack_restore(path.read_bytes())
+    except (ValueError, TypeError, KeyError, msgpack.UnpackException) as error:
+        raise ValueError(f"checkpoint {path} is unreadable (truncated or corrupt: {error}); "
+                         "resume from a run folder with an intact checkpoint") from None
+    if not isinstance(payload, dict) or "state" not in payload:
+        raise ValueError(f"checkpoint {path} is not a checkpoint of this project (no train state)")
+    return payload
+
+
 def load_checkpoint(directory: Path, template: Any) -> tuple[Any, dict[str, Any]]:
     """Restore a state shaped like ``template``; ``ValueError`` when the file does not fit it."""
     path = Path(directory) / CHECKPOINT_NAME
-    payload = serialization.msgpack_restore(path.read_bytes())
+    payload = read_payload(directory)
     storable_template = _to_storable(template)
     try:
         restored = serialization.from_state_dict(storable_template, payload["state"])

@@ -186,7 +186,7 @@ def read_config(directory: Path, any_format: bool = False
     path = Path(directory) / CONFIG_NAME
     if not path.is_file():
         raise ValueError(f"--resume {directory}: no {CONFIG_NAME} there (not a run folder)")
-    data = json.loads(path.read_text())
+    data = read_json_file(path)
     if data.get("format") != CONFIG_FORMAT and not any_format:
         raise ValueError(
             f"run folder {directory}: it was written in format {data.get('format')}, this "
@@ -209,7 +209,18 @@ def env_config_dict(run: cfg.RunConfig) -> dict[str, Any] | None:
 
 
 def stored_env_config(directory: Path) -> dict[str, Any] | None:
-    return json.loads((Path(directory) / CONFIG_NAME).read_text()).get("env_config")
+    return read_json_file(Path(directory) / CONFIG_NAME).get("env_config")
+
+
+def read_json_file(path: Path) -> dict[str, Any]:
+    """The JSON object in ``path``; ``ValueError`` naming the file when it is not one."""
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as error:
+        raise ValueError(f"{path}: not a readable JSON file ({error})") from None
+    if not isinstance(data, dict):
+        raise ValueError(f"{path}: holds a JSON {type(data).__name__}, not an object")
+    return data
 
 
 def write_config(directory: Path, plan: RunPlan) -> None:
@@ -250,6 +261,7 @@ def plan_from_args(given: dict[str, Any]) -> RunPlan:
             run, **{k: v for k, v in run_given.items() if k in CHANGEABLE_ON_RESUME})
         if not ckpt.has_checkpoint(directory):
             raise ValueError(f"--resume {directory}: no {ckpt.CHECKPOINT_NAME} there")
+        ckpt.read_payload(directory)  # a truncated or corrupt file stops here, before compiling
         out, resume = Path(directory), True
     else:
         static = cfg.for_algo(**{"algo": cfg.StaticConfig.algo, **static_given})

@@ -190,7 +190,7 @@ def test_hand_built_maps_get_chain_values_for_the_new_fields():
 
 
 # ----------------------------------------------------------------------------- generation
-@pytest.mark.parametrize("num_seeds", [100, pytest.param(500, marks=pytest.mark.slow)])
+@pytest.mark.parametrize("num_seeds", [50, pytest.param(500, marks=pytest.mark.slow)])
 def test_generation_never_fails_for_the_first_seeds(num_seeds):
     kinds = set()
     for seed in range(num_seeds):

@@ -77,6 +77,26 @@ def test_checkpoint_of_another_shape_is_refused(tmp_path):
         ckpt.load_checkpoint(tmp_path, {"w": jnp.zeros((4,)), "key": jax.random.key(0)})
 
 
+@pytest.mark.parametrize("cut", [1, 10, -3])
+def test_a_truncated_checkpoint_is_refused_naming_the_file(tmp_path, cut):
+    small = {"w": jnp.zeros((3,)), "key": jax.random.key(0)}
+    path = ckpt.save_checkpoint(tmp_path, small, {"iteration": 1})
+    data = path.read_bytes()
+    path.write_bytes(data[:cut])
+    with pytest.raises(ValueError, match=r"checkpoint .*checkpoint\.msgpack"):
+        ckpt.load_checkpoint(tmp_path, small)
+
+
+@pytest.mark.parametrize("text", ["{\n  ", "[1, 2]", "\xff\xfe"])
+def test_a_corrupt_config_json_is_refused_naming_the_file(tmp_path, text):
+    from lstc_jax.train import CONFIG_NAME, read_config, stored_env_config
+
+    (tmp_path / CONFIG_NAME).write_bytes(text.encode("latin-1"))
+    for read in (read_config, stored_env_config):
+        with pytest.raises(ValueError, match="config\\.json"):
+            read(tmp_path)
+
+
 
 def test_the_learning_rates_anneal_over_the_papers_budget_unless_told(tmp_path):
     from lstc_jax.train import build_parser, plan_from_args

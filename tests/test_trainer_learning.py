@@ -206,7 +206,8 @@ def test_learner_costs_scale_only_the_exit_steps(steps, scale):
     out_of_road = np.array([e for _, e in steps])
     expected = np.where(out_of_road, cost * np.float32(scale), cost)
     got = learner_costs(jnp.asarray(cost), jnp.asarray(out_of_road), jnp.float32(scale))
-    np.testing.assert_allclose(np.asarray(got), expected, rtol=1e-6)
+    # atol: XLA on CPU flushes subnormal results to zero (a scale of 1e-38 times 0.5).
+    np.testing.assert_allclose(np.asarray(got), expected, rtol=1e-6, atol=1e-37)
 
 
 def test_the_rollout_records_the_envs_out_of_road_flag():
