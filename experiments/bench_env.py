@@ -1,7 +1,7 @@
 """Env throughput: SafeDrive steps/s with random actions and auto-reset.
 
     python experiments/bench_env.py                      # 1, 256, 1024, 4096 envs
-    python experiments/bench_env.py --devices 2 --json   # one XLA host device per core
+    python experiments/bench_env.py --devices 2 --json   # the batch split over 2 devices
     python experiments/bench_env.py --env SafeDrive-v0   # Straight/Curve maps only
     python experiments/bench_env.py --churn low high     # also with episodes cut at 30 steps
 
@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import resource
 import sys
 import time
@@ -31,9 +30,9 @@ def parse_args(argv=None):
     p.add_argument("--num-envs", type=int, nargs="+", default=[1, 256, 1024, 4096])
     p.add_argument("--steps", type=int, default=100, help="env steps per timed call (>= 1)")
     p.add_argument("--repeats", type=int, default=3, help="timed calls per size (>= 1)")
-    p.add_argument("--devices", type=int, default=1,
-                   help="XLA host devices to split the batch over (>= 1; sets "
-                        "--xla_force_host_platform_device_count)")
+    p.add_argument("--devices", type=int, default=None,
+                   help="devices to split the batch over (default: every visible device; on a "
+                        "CPU, that many XLA host devices are set up)")
     p.add_argument("--traffic-density", type=float, default=0.12)
     p.add_argument("--accident-prob", type=float, default=0.8)
     p.add_argument("--env", default="SafeDrive-v1",
@@ -44,7 +43,7 @@ def parse_args(argv=None):
     p.add_argument("--json", action="store_true", help="print one JSON object per line")
     args = p.parse_args(argv)
     for name in ("steps", "repeats", "devices"):
-        if getattr(args, name) < 1:
+        if getattr(args, name) is not None and getattr(args, name) < 1:
             p.error(f"--{name} must be >= 1, got {getattr(args, name)}")
     if any(n < 1 for n in args.num_envs):
         p.error("--num-envs values must be >= 1")
@@ -53,51 +52,45 @@ def parse_args(argv=None):
 
 def main(argv=None):
     args = parse_args(argv)
-    if args.devices > 1:
-        os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "")
-                                   + f" --xla_force_host_platform_device_count={args.devices}")
     import jax
     import jax.numpy as jnp
 
     import envs
+    from lstc_jax import sharding
 
+    if args.devices is not None:
+        sharding.configure_cpu_devices(args.devices)
     if args.env not in envs.registered():
         sys.exit(f"--env must be one of {envs.registered()}, got {args.env!r}")
     env = envs.make(args.env)
-    ndev = args.devices
-    if len(jax.devices()) < ndev:
-        sys.exit(f"--devices {ndev} asked but jax sees {len(jax.devices())} devices")
 
     for churn, num_envs in [(c, n) for c in args.churn for n in args.num_envs]:
         params = env.make_params(traffic_density=args.traffic_density,
                                  accident_prob=args.accident_prob,
                                  **({"horizon": HIGH_CHURN_HORIZON} if churn == "high" else {}))
-        if num_envs % ndev:
-            print(f"skipping {num_envs} envs: not divisible by --devices {ndev}", file=sys.stderr)
+        try:  # the trainer's sharding: one global batch, its env axis split over the devices
+            mesh = sharding.env_mesh(args.devices, num_envs)
+        except ValueError as error:
+            print(f"skipping {num_envs} envs: {error}", file=sys.stderr)
             continue
-        per_device = num_envs // ndev
-        batch = envs.AutoResetBatch(env, per_device)
+        ndev = 1 if mesh is None else mesh.size
+        batch = envs.AutoResetBatch(env, num_envs)
+        params = sharding.replicate(params, mesh)
 
         def rollout(states, key):
             def body(carry, k):
                 states, ends = carry
-                actions = jax.random.uniform(k, (per_device, 2), minval=-1.0, maxval=1.0)
+                actions = jax.random.uniform(k, (num_envs, 2), minval=-1.0, maxval=1.0)
                 states, ts = batch.step(states, actions, params)
-                return (states, ends + jnp.sum(ts.done)), None
+                return (sharding.constrain_env_axis(states, mesh), ends + jnp.sum(ts.done)), None
 
             (states, ends), _ = jax.lax.scan(body, (states, jnp.int32(0)),
                                              jax.random.split(key, args.steps))
             return states, ends
 
-        keys = jax.random.split(jax.random.key(0), ndev)
-        if ndev == 1:
-            states = jax.jit(batch.reset)(keys[0], params)[0]
-            run = jax.jit(rollout, donate_argnums=0)
-            call = lambda s, k: run(s, k)  # noqa: E731
-        else:
-            states = jax.pmap(batch.reset, in_axes=(0, None))(keys, params)[0]
-            run = jax.pmap(rollout, donate_argnums=0)
-            call = lambda s, k: run(s, jax.random.split(k, ndev))  # noqa: E731
+        reset = jax.jit(lambda k: sharding.constrain_env_axis(batch.reset(k, params)[0], mesh))
+        states = reset(jax.random.key(0))
+        call = jax.jit(rollout, donate_argnums=0)
         t0 = time.perf_counter()
         states, ends = call(states, jax.random.key(1))
         jax.block_until_ready(states)
@@ -112,11 +105,15 @@ def main(argv=None):
             total_ends += int(jnp.sum(ends))
         sps = num_envs * args.steps / best
         peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+        stats = jax.devices()[0].memory_stats() or {}  # accelerators report their own memory
+        device_peak = stats.get("peak_bytes_in_use")
         row = dict(env=args.env, churn=churn, num_envs=num_envs, devices=ndev, steps_per_s=round(sps, 1),
                    compile_s=round(compile_s, 2), step_ms=round(1000 * best / args.steps, 3),
                    episode_ends_per_step=round(total_ends / (args.repeats * args.steps), 2),
                    peak_rss_mb=round(peak_mb, 1), traffic_density=args.traffic_density,
-                   accident_prob=args.accident_prob, backend=jax.default_backend())
+                   accident_prob=args.accident_prob, backend=jax.default_backend(),
+                   **({} if device_peak is None else
+                      {"device_peak_mb": round(device_peak / 2**20, 1)}))
         if args.json:
             print(json.dumps(row), flush=True)
         else:

@@ -11,7 +11,8 @@ update half of an iteration separately (each compiled on its own) for the split.
 ``--churn high`` cuts episodes at 30 steps (at least B/30 episode ends per step).
 
 Keys of each JSON line: algo, env, churn, episode_ends_per_step, num_envs, rollout_length, batch, compile_s, steps_per_s,
-iteration_s, rollout_s, update_s, rollout_share, minutes_per_1e7_steps.
+iteration_s, rollout_s, update_s, rollout_share, minutes_per_1e7_steps, devices, backend.
+``--devices N`` splits the envs over N devices as training does (``lstc_jax.sharding``).
 """
 from __future__ import annotations
 
@@ -22,6 +23,7 @@ import time
 
 import jax
 
+from lstc_jax import sharding
 from lstc_jax.config import Hyperparams, StaticConfig, for_algo
 from lstc_jax.env_factory import make_env
 from lstc_jax.agents import make_trainer
@@ -39,13 +41,15 @@ HIGH_CHURN_HORIZON = 30
 
 
 def bench(algo: str, env_name: str, num_envs: int, rollout_length: int, epochs: int,
-          minibatches: int, iterations: int, churn: str = "low") -> dict:
+          minibatches: int, iterations: int, churn: str = "low",
+          devices: int | None = None) -> dict:
     spec = make_env(env_name)
     config = for_algo(algo, num_envs=num_envs, rollout_length=rollout_length,
                           num_epochs=epochs, num_minibatches=minibatches)
-    params = (spec.env.make_params(horizon=HIGH_CHURN_HORIZON) if churn == "high"
-              else spec.train_params)
-    trainer = make_trainer(config, spec.env, params)
+    mesh = sharding.env_mesh(devices, num_envs)
+    params = sharding.replicate(spec.env.make_params(horizon=HIGH_CHURN_HORIZON)
+                                if churn == "high" else spec.train_params, mesh)
+    trainer = make_trainer(config, spec.env, params, mesh)
     spec = dataclasses.replace(spec, train_params=params)
     init_key, loop_key = run_keys(0)
     state = jax.block_until_ready(trainer.init(init_key, Hyperparams()))
@@ -81,7 +85,7 @@ def bench(algo: str, env_name: str, num_envs: int, rollout_length: int, epochs: 
         "update_s": round(update_s, 4),
         "rollout_share": round(rollout_s / (rollout_s + update_s), 3),
         "minutes_per_1e7_steps": round(1e7 / (batch / iteration_s) / 60, 2),
-        "devices": str(jax.devices()[0].platform),
+        "devices": 1 if mesh is None else mesh.size, "backend": jax.default_backend(),
     }
 
 
@@ -97,11 +101,16 @@ def main() -> None:
     parser.add_argument("--iterations", type=int, default=3, help="timed iterations (best kept)")
     parser.add_argument("--churn", nargs="+", choices=("low", "high"), default=["low"],
                         help="low: the env's horizon (1000); high: a 30-step horizon")
+    parser.add_argument("--devices", type=int, default=None,
+                        help="devices to split the envs over (default: every visible device; "
+                             "on a CPU, that many XLA host devices are set up)")
     parser.add_argument("--json", action="store_true", help="one JSON object per line")
     args = parser.parse_args()
+    if args.devices is not None:
+        sharding.configure_cpu_devices(args.devices)
     for algo, churn in [(a, c) for a in args.algos for c in args.churn]:
         result = bench(algo, args.env, args.num_envs, args.rollout_length, args.num_epochs,
-                       args.num_minibatches, args.iterations, churn)
+                       args.num_minibatches, args.iterations, churn, args.devices)
         if args.json:
             print(json.dumps(result), flush=True)
         else:

@@ -14,6 +14,8 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
+from envs.safedrive.media import save_figure
+
 
 #: Paper names -> the columns they may appear under in a metrics file (trainer names first).
 METRIC_ALIASES = {
@@ -185,10 +187,5 @@ def plot_training_curves(metrics_files, path, x: str = "env_steps",
         ax.legend(fontsize=7, loc="best")
     for ax in axes[len(keys):]:
         ax.set_visible(False)
-    if title:
-        fig.suptitle(title)
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path)
+    save_figure(fig, path, title)
     return results

@@ -26,7 +26,8 @@ from typing import Sequence
 import jax
 
 from lstc_jax import checkpoint as ckpt
-from lstc_jax.evaluation import EVAL_POLICIES, METRICS, group_statistics
+from lstc_jax.evaluation import METRICS, group_statistics
+from lstc_jax.networks import EVAL_POLICIES
 
 
 def eval_file_stem(maps_name: str, policy: str) -> str:
@@ -147,14 +148,10 @@ def main(argv: Sequence[str] | None = None) -> int:
                                                      indent=2))
         print(f"wrote {out / (stem + '.md')}")
 
-    networks = trainer.networks
-
-    shown_policy = "mean" if args.policy == "sample" else args.policy  # the viewer has no key
+    shown = trainer.policy("mean" if args.policy == "sample" else args.policy)  # no key here
 
     def policy(_state, obs):
-        from lstc_jax.networks import policy_action
-
-        return policy_action(networks, state.params, obs[None], shown_policy)[0]
+        return shown(state.params, obs[None])[0]
 
     if args.gif is not None or args.plot is not None:
         from envs.safedrive import media, trajectory_plot, viewer
@@ -175,11 +172,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             path = trajectory_plot.plot_trajectories(road, trajectories, crashes, args.plot, title=title)
             print(f"wrote {path}")
     if args.export_policy is not None:
-        from lstc_jax.portable_policy import export_policy
-
-        path = export_policy(args.export_policy, state.params.policy_mean,
-                             state.params.policy_log_std, spec.env.observation_size,
-                             spec.env.action_size, metadata={"algo": static.algo, "env": spec.name})
+        path = trainer.export_policy(args.export_policy, state.params,
+                                     metadata={"algo": static.algo, "env": spec.name})
         print(f"wrote {path}")
     return 0
 

@@ -2,26 +2,24 @@
 
 ``groups x episodes_per_group`` episodes run side by side, one per env, each from its own reset
 (SafeDrive's reset draws a map from the bank in its params, so passing ``test_params`` evaluates on
-the unseen maps), with the mean action of the policy, clipped (``policy="mean"``, the default), the
-mean of the clipped action that training executes (``policy="expected"``), or actions sampled from
-it as in training (``policy="sample"``; the paper does not say which). An episode
+the unseen maps), with the agent's policy function (``OnPolicyTrainer.policy``: the clipped mean
+action by default, the mean of the clipped action that training executes, or actions sampled as
+in training; the paper does not say which). An episode
 still running after ``max_steps`` steps is cut there. Per group the success rate, mean episode
 cost and mean episode reward are computed; the table reports their mean and standard deviation
 over the groups (population std, ddof = 0).
 """
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, Callable
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from lstc_jax import networks as nets_lib
 from lstc_jax.rollout import info_field
 
-EVAL_POLICIES = nets_lib.EVAL_POLICIES
 METRICS = (("success_rate", "success rate"), ("episode_cost", "episode cost"),
            ("episode_reward", "episode reward"), ("episode_length", "episode length"))
 
@@ -36,13 +34,11 @@ class EpisodeResults:
     success: jax.Array
 
 
-def make_evaluator(networks: nets_lib.Networks, env: Any, num_episodes: int, max_steps: int,
-                   policy: str = "mean"):
-    """``evaluate(params, key, env_params) -> EpisodeResults`` (pure, jit it)."""
-    if policy not in EVAL_POLICIES:
-        raise ValueError(f"eval policy must be one of {', '.join(EVAL_POLICIES)}, got {policy!r}")
+def make_evaluator(act: Callable, env: Any, num_episodes: int, max_steps: int):
+    """``evaluate(params, key, env_params) -> EpisodeResults`` (pure, jit it) of the policy
+    ``act(params, obs, key) -> action`` (an agent's ``policy``, e.g. ``networks.policy_fn``)."""
 
-    def evaluate(params: nets_lib.NetworkParams, key: jax.Array, env_params: Any) -> EpisodeResults:
+    def evaluate(params: Any, key: jax.Array, env_params: Any) -> EpisodeResults:
         keys = jax.random.split(key, num_episodes)
         action_key = jax.random.fold_in(key, 0x5A3D1E)  # the resets keep the mean policy's keys
         state, ts = jax.vmap(env.reset, in_axes=(0, None))(keys, env_params)
@@ -56,8 +52,7 @@ def make_evaluator(networks: nets_lib.Networks, env: Any, num_episodes: int, max
 
         def one_step(carry):
             t, state, obs, running, reward, cost, length, success = carry
-            action = nets_lib.policy_action(networks, params, obs, policy,
-                                            jax.random.fold_in(action_key, t))
+            action = act(params, obs, jax.random.fold_in(action_key, t))
             state, ts = jax.vmap(env.step, in_axes=(0, 0, None))(state, action, env_params)
             reward = reward + jnp.where(running, ts.reward, 0.0)
             cost = cost + jnp.where(running, ts.cost, 0.0)

@@ -173,6 +173,14 @@ def expected_action(networks: Networks, params: NetworkParams, obs: jax.Array) -
 EVAL_POLICIES = ("mean", "expected", "sample")
 
 
+def policy_fn(networks: Networks, policy: str = "mean"):
+    """``act(params, obs, key) -> action`` of one of ``EVAL_POLICIES`` (obs (B, D) -> (B, A);
+    the key is used only by ``"sample"``); ``ValueError`` for another name."""
+    if policy not in EVAL_POLICIES:
+        raise ValueError(f"eval policy must be one of {', '.join(EVAL_POLICIES)}, got {policy!r}")
+    return lambda params, obs, key=None: policy_action(networks, params, obs, policy, key)
+
+
 def policy_action(networks: Networks, params: NetworkParams, obs: jax.Array, policy: str,
                   key: jax.Array | None = None) -> jax.Array:
     """The env action of an evaluation policy (one of ``EVAL_POLICIES``): obs (B, D) -> (B, A).

@@ -33,10 +33,12 @@ import jax.numpy as jnp
 import numpy as np
 
 from lstc_jax import config as cfg
+from lstc_jax import sharding
 from lstc_jax.checkpoint import atomic_write_bytes
 from lstc_jax.evaluation import group_statistics, make_evaluator
 from lstc_jax.metrics_log import MetricsLog
-from lstc_jax.train import EVAL_KEY_INDEX, _split_given, add_config_flags, get_trainer
+from lstc_jax.train import (EVAL_KEY_INDEX, _split_given, add_config_flags, add_devices_flag,
+                            get_trainer, setup_devices)
 from lstc_jax.trainer import iteration_key, run_keys
 
 SUMMARY_METRICS = ("episode_reward", "episode_cost", "success_rate", "feasible_state_rate",
@@ -51,6 +53,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_config_flags(parser, float_nargs="+")
     parser.add_argument("--out", type=Path, help="sweep folder (default: runs/sweep-<algo>-<time>)")
     parser.add_argument("--no-progress", dest="no_progress", action="store_true")
+    add_devices_flag(parser, "place the members across N devices, each training its share whole")
     return parser
 
 
@@ -74,15 +77,17 @@ def stacked_hyperparams(members: list[dict[str, Any]]) -> cfg.Hyperparams:
 
 def run_sweep(
     static: cfg.StaticConfig, run: cfg.RunConfig, members: list[dict[str, Any]], out: Path,
-    progress: bool = True,
+    progress: bool = True, devices: int | None = None,
 ) -> list[dict[str, Any]]:
-    """Train every member together; returns one summary row per member."""
+    """Train every member together, the members placed across ``devices`` devices (every
+    visible one when None); returns one summary row per member."""
     from tqdm import tqdm
 
     cfg.validate_static(static)
     cfg.validate_run(run, static)
     hparams = cfg.validate_hyperparams(stacked_hyperparams(members))
-    trainer, spec = get_trainer(static, run.env, run.train_maps)
+    mesh = sharding.member_mesh(devices, len(members))
+    trainer, spec = get_trainer(static, run.env, run.train_maps, devices=1)
     out.mkdir(parents=True, exist_ok=True)
     atomic_write_bytes(out / "sweep.json", json.dumps({
         "static": cfg.static_to_dict(static), "run": cfg.run_to_dict(run), "members": members,
@@ -97,6 +102,7 @@ def run_sweep(
               for m, (init_key, _) in enumerate(member_keys)]
     state = jax.tree_util.tree_map(lambda *leaves: jnp.stack(leaves), *states)
     del states
+    state, loop_keys = sharding.split_leading_axis((state, loop_keys), mesh)
     step = jax.jit(jax.vmap(trainer.iteration_impl, in_axes=(0, 0, None)))
     keys_of = jax.jit(jax.vmap(iteration_key, in_axes=(0, None)))
 
@@ -134,7 +140,7 @@ def run_sweep(
     if run.eval_groups > 0:
         episodes = run.eval_groups * run.eval_episodes_per_group
         evaluate = jax.jit(jax.vmap(
-            make_evaluator(trainer.networks, spec.env, episodes, run.eval_max_steps),
+            make_evaluator(trainer.policy(), spec.env, episodes, run.eval_max_steps),
             in_axes=(0, 0, None)))
         eval_keys = jax.vmap(jax.random.fold_in, in_axes=(0, None))(loop_keys, EVAL_KEY_INDEX)
         results = jax.device_get(evaluate(state.params, eval_keys, spec.test_params))
@@ -181,6 +187,11 @@ def _write_summary(out: Path, rows: list[dict[str, Any]]) -> None:
 def main(argv: Sequence[str] | None = None) -> int:
     given = vars(build_parser().parse_args(argv))
     progress = not given.pop("no_progress", False)
+    try:
+        devices = setup_devices(given)
+    except ValueError as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 2
     seeds = given.pop("seeds", [0])
     out = given.pop("out", None)
     static_given, hyper_given, run_given = _split_given(given)
@@ -194,13 +205,14 @@ def main(argv: Sequence[str] | None = None) -> int:
             out = Path("runs") / f"sweep-{static.algo}-{time.strftime('%Y%m%d-%H%M%S')}"
         cfg.validate_static(static)
         cfg.validate_hyperparams(stacked_hyperparams(members))
-        get_trainer(static, run.env, run.train_maps)
+        sharding.member_mesh(devices, len(members))
+        get_trainer(static, run.env, run.train_maps, devices=1)
     except ValueError as error:
         print(f"error: {error}", file=sys.stderr)
         return 2
     print(f"sweep of {len(members)} members ({static.algo} on {run.env}), writing to {out}",
           file=sys.stderr)
-    run_sweep(static, run, members, Path(out), progress=progress)
+    run_sweep(static, run, members, Path(out), progress=progress, devices=devices)
     return 0
 
 

@@ -26,6 +26,7 @@ import jax
 
 from lstc_jax import checkpoint as ckpt
 from lstc_jax import config as cfg
+from lstc_jax import sharding
 from lstc_jax.env_factory import DEFAULT_TRAIN_MAPS, EnvSpec, make_env
 from lstc_jax.evaluation import format_table, group_statistics
 from lstc_jax.metrics_log import MetricsLog
@@ -158,7 +159,25 @@ def build_parser() -> argparse.ArgumentParser:
                         help="continue the run in DIR from its checkpoint (its configuration is kept)")
     parser.add_argument("--no-progress", dest="no_progress", action="store_true",
                         help="no progress bar")
+    add_devices_flag(parser)
     return parser
+
+
+def add_devices_flag(parser: argparse.ArgumentParser,
+                     what: str = "split the envs over N devices") -> None:
+    parser.add_argument("--devices", type=_int_arg, metavar="N",
+                        help=f"{what} (default: every visible device; on a CPU, N XLA host "
+                             "devices are set up); not part of the run's configuration, so a "
+                             "run resumes on any device count")
+
+
+def setup_devices(given: dict[str, Any]) -> int | None:
+    """Pop ``--devices`` from the parsed flags and, when given, set up that many CPU devices
+    (before JAX's first computation: the command-line tools call this first)."""
+    devices = given.pop("devices", None)
+    if devices is not None:
+        sharding.configure_cpu_devices(devices)
+    return devices
 
 
 @dataclasses.dataclass(frozen=True)
@@ -170,6 +189,7 @@ class RunPlan:
     run: cfg.RunConfig
     out: Path
     resume: bool
+    devices: int | None = None
 
 
 def _split_given(given: dict[str, Any]):
@@ -281,16 +301,18 @@ def plan_from_args(given: dict[str, Any]) -> RunPlan:
     return RunPlan(static, hparams, run, out, resume)
 
 
-_TRAINERS: dict[tuple[cfg.StaticConfig, str, int], OnPolicyTrainer] = {}
+_TRAINERS: dict[tuple[cfg.StaticConfig, str, int, int], OnPolicyTrainer] = {}
 
 
-def get_trainer(static: cfg.StaticConfig, env_name: str,
-                train_maps: int = DEFAULT_TRAIN_MAPS) -> tuple[OnPolicyTrainer, EnvSpec]:
-    """The trainer of a config and env, built (and compiled) once per process."""
+def get_trainer(static: cfg.StaticConfig, env_name: str, train_maps: int = DEFAULT_TRAIN_MAPS,
+                devices: int | None = None) -> tuple[OnPolicyTrainer, EnvSpec]:
+    """The trainer of a config and env on ``devices`` devices (every visible one when None),
+    built (and compiled) once per process. ``ValueError`` when the envs do not split evenly."""
+    mesh = sharding.env_mesh(devices, static.num_envs)
     spec = make_env(env_name, train_maps)
-    key = (static, env_name, train_maps)
+    key = (static, env_name, train_maps, 1 if mesh is None else mesh.size)
     if key not in _TRAINERS:
-        _TRAINERS[key] = make_trainer(static, spec.env, spec.train_params)
+        _TRAINERS[key] = make_trainer(static, spec.env, spec.train_params, mesh)
     return _TRAINERS[key], spec
 
 
@@ -350,7 +372,7 @@ def execute(plan: RunPlan, progress: bool = True) -> RunResult:
     """Train (or continue) the planned run, checkpointing and logging; then evaluate."""
     from tqdm import tqdm
 
-    trainer, spec = get_trainer(plan.static, plan.run.env, plan.run.train_maps)
+    trainer, spec = get_trainer(plan.static, plan.run.env, plan.run.train_maps, plan.devices)
     plan.out.mkdir(parents=True, exist_ok=True)
     if not plan.resume:
         write_config(plan.out, plan)
@@ -361,6 +383,7 @@ def execute(plan: RunPlan, progress: bool = True) -> RunResult:
               "unlabelled and the validation net is never trained", file=sys.stderr)
     if plan.resume:
         state, _ = ckpt.load_checkpoint(plan.out, state)
+        state = trainer.place(state)
     start = int(state.iteration)
     batch = plan.static.batch_size
     num_iterations = max(math.ceil(plan.run.total_steps / batch), start)
@@ -425,8 +448,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     given = vars(build_parser().parse_args(argv))
     progress = not given.pop("no_progress", False)
     try:
-        plan = plan_from_args(given)
-        get_trainer(plan.static, plan.run.env, plan.run.train_maps)
+        devices = setup_devices(given)
+        plan = dataclasses.replace(plan_from_args(given), devices=devices)
+        get_trainer(plan.static, plan.run.env, plan.run.train_maps, plan.devices)
     except ValueError as error:
         print(f"error: {error}", file=sys.stderr)
         return 2

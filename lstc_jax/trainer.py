@@ -28,7 +28,7 @@ from flax import struct
 from envs.core import Environment
 from envs.wrappers import AutoResetBatch
 from lstc_jax import agents, dual, episodes, evaluation, losses, networks, rollout, running_moments
-from lstc_jax import windows
+from lstc_jax import sharding, windows
 from lstc_jax.config import Hyperparams, StaticConfig, hyperparams_as_float32, validate_static
 from lstc_jax.gae import generalized_advantages
 
@@ -183,13 +183,14 @@ class OnPolicyTrainer:
     """
 
     def __init__(self, config: StaticConfig, env: Environment, env_params: Any,
-                 spec: agents.AgentSpec):
+                 spec: agents.AgentSpec, mesh: jax.sharding.Mesh | None = None):
         self.config = validate_static(config)
         self.spec = spec
         self.long_term = spec.long_term
         self.short_term = spec.short_term
         self.env = env
-        self.env_params = env_params
+        self.mesh = mesh
+        self.env_params = sharding.replicate(env_params, mesh)
         self.batched_env = AutoResetBatch(env, config.num_envs)
         self.networks = networks.make_networks(config, env.action_size)
         self._init_jit = jax.jit(self.init_impl)
@@ -202,7 +203,12 @@ class OnPolicyTrainer:
     # ----------------------------------------------------------------------------- public API
     def init(self, key: jax.Array, hparams: Hyperparams) -> TrainState:
         """Fresh train state for PRNG ``key`` and ``hparams`` (validate them first)."""
-        return self._init_jit(key, hyperparams_as_float32(hparams), self.env_params)
+        return self.place(self._init_jit(key, hyperparams_as_float32(hparams), self.env_params))
+
+    def place(self, train_state: TrainState) -> TrainState:
+        """``train_state`` on the trainer's devices (the env batch split over them); a state
+        read back from a checkpoint goes through here."""
+        return sharding.place_train_state(train_state, self.mesh)
 
     def iteration(self, train_state: TrainState, key: jax.Array) -> tuple[TrainState, dict]:
         """One training iteration; ``metrics`` is a dict of () arrays."""
@@ -226,8 +232,21 @@ class OnPolicyTrainer:
         size = (num_episodes, max_steps, policy)
         if size not in self._evaluators:
             self._evaluators[size] = jax.jit(evaluation.make_evaluator(
-                self.networks, self.env, num_episodes, max_steps, policy))
+                self.policy(policy), self.env, num_episodes, max_steps))
         return jax.device_get(self._evaluators[size](params, key, env_params))
+
+    def policy(self, policy: str = "mean"):
+        """The agent's policy function for evaluation and export: ``act(params, obs, key) ->
+        action`` (obs (B, D) -> (B, A)), one of ``networks.EVAL_POLICIES`` (the clipped mean
+        action by default; the key is used only by ``"sample"``)."""
+        return networks.policy_fn(self.networks, policy)
+
+    def export_policy(self, path, params: networks.NetworkParams, metadata: dict | None = None):
+        """Write the portable numpy policy (``lstc_jax.portable_policy``) of ``params``."""
+        from lstc_jax.portable_policy import export_policy
+
+        return export_policy(path, params.policy_mean, params.policy_log_std,
+                             self.env.observation_size, self.env.action_size, metadata=metadata)
 
     @property
     def reports_feasibility(self) -> bool | None:
@@ -256,7 +275,8 @@ class OnPolicyTrainer:
         return TrainState(
             params=params,
             opt_states=opt_states,
-            runner=rollout.start_runner(env_state, timestep),
+            runner=sharding.constrain_env_axis(rollout.start_runner(env_state, timestep),
+                                               self.mesh),
             episodes=episodes.empty_window(config.cost_window_episodes),
             dual_l=dual.init_dual(hparams.lambda_l_init if self.long_term else zero),
             dual_s=dual.init_dual(hparams.lambda_s_init if self.short_term else zero),
@@ -271,10 +291,12 @@ class OnPolicyTrainer:
         def act(params, obs, step_key):
             return networks.sample_action(self.networks, params, obs, step_key)
 
-        return rollout.collect_rollout(
+        runner, transitions = rollout.collect_rollout(
             self.batched_env, env_params, act, train_state.params, train_state.runner, key,
             self.config.rollout_length,
         )
+        return (sharding.constrain_env_axis(runner, self.mesh),
+                sharding.constrain_env_axis(transitions, self.mesh, axis=1))
 
     def iteration_impl(self, train_state: TrainState, key: jax.Array, env_params: Any):
         key_collect, key_update = jax.random.split(key)

@@ -1,10 +1,11 @@
-"""The brax adapter: same dynamics as SafeDrive, and brax's own PPO trainer runs on it."""
+"""The brax adapter: same dynamics as SafeDrive (on any jax in range; brax's own trainer on it:
+``test_brax_trainer.py``)."""
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-brax_ppo = pytest.importorskip("brax.training.agents.ppo.train")
+pytest.importorskip("brax.envs.base")
 
 import env_fixtures  # noqa: E402
 from envs.adapters.brax import SafeDriveBraxEnv  # noqa: E402
@@ -28,19 +29,3 @@ def test_brax_env_matches_safedrive_step_for_step():
     assert float(b_state.reward) == float(ts.reward)
     assert set(b_state.metrics) >= {"cost", "crash_vehicle", "out_of_road", "arrive_dest"}
     assert brax_env.observation_size == 49 and brax_env.action_size == 2
-
-
-@pytest.mark.slow  # brax's trainer compiles for about 80 s; the adapter itself is tested above
-def test_brax_ppo_trains_a_few_iterations():
-    env = SafeDriveBraxEnv(**OVERRIDES)
-    progress = []
-    make_policy, params, metrics = brax_ppo.train(
-        environment=env, num_timesteps=2048, episode_length=100, num_envs=8, batch_size=8,
-        num_minibatches=2, unroll_length=8, num_updates_per_batch=1, num_evals=2,
-        num_eval_envs=4, seed=0, progress_fn=lambda step, m: progress.append((step, dict(m))))
-    assert [step for step, _ in progress][0] == 0 and progress[-1][0] >= 2048
-    assert np.isfinite(float(metrics["eval/episode_reward"]))
-    assert float(metrics["eval/episode_cost"]) >= 0.0
-    policy = make_policy(params, deterministic=True)
-    action, _ = policy(jnp.full((49,), 0.5), jax.random.key(0))
-    assert action.shape == (2,) and bool(jnp.all(jnp.abs(action) <= 1.0))

@@ -90,7 +90,8 @@ def test_sampled_evaluation_is_keyed_and_reduces_to_the_mean_policy_without_nois
     def run(policy, log_std, seed):
         params = nets_lib.init_network_params(networks, jax.random.key(0), env.observation_size,
                                               env.action_size, jnp.float32(log_std))
-        evaluate = jax.jit(evaluation.make_evaluator(networks, env, 16, 8, policy))
+        evaluate = jax.jit(evaluation.make_evaluator(nets_lib.policy_fn(networks, policy), env,
+                                                     16, 8))
         return np.asarray(evaluate(params, jax.random.key(seed), env.default_params).reward)
 
     mean = run("mean", 0.0, 3)
@@ -98,7 +99,7 @@ def test_sampled_evaluation_is_keyed_and_reduces_to_the_mean_policy_without_nois
     assert np.abs(run("sample", 0.0, 3) - mean).max() > 0.1  # std 1 moves the actions
     np.testing.assert_allclose(run("sample", -30.0, 3), mean, atol=1e-5)  # std ~0: the mean
     with pytest.raises(ValueError, match="eval policy must be one of"):
-        evaluation.make_evaluator(networks, env, 16, 8, "greedy")
+        nets_lib.policy_fn(networks, "greedy")
 
 
 @settings(max_examples=25, deadline=None)
@@ -138,6 +139,7 @@ def test_expected_evaluation_reduces_to_the_mean_policy_without_noise():
     networks = nets_lib.make_networks(StaticConfig(algo="ppo"), env.action_size)
     params = nets_lib.init_network_params(networks, jax.random.key(0), env.observation_size,
                                           env.action_size, jnp.float32(-30.0))
-    run = {p: np.asarray(jax.jit(evaluation.make_evaluator(networks, env, 16, 8, p))(
+    run = {p: np.asarray(jax.jit(evaluation.make_evaluator(nets_lib.policy_fn(networks, p), env,
+                                                           16, 8))(
         params, jax.random.key(3), env.default_params).reward) for p in ("mean", "expected")}
     np.testing.assert_allclose(run["expected"], run["mean"], atol=1e-5)

@@ -197,13 +197,57 @@ def test_ctrl_c_saves_a_checkpoint_that_resumes_exactly(tmp_path):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
 
 
+def close_rows(a, b, rtol):
+    assert len(a) == len(b)
+    for x, y in zip(a, b):
+        assert x.keys() == y.keys()
+        for key in x:
+            np.testing.assert_allclose(x[key], y[key], rtol=rtol, atol=1e-5,
+                                       err_msg=f"iteration {x['iteration']}, {key}")
+
+
+def test_a_run_on_two_devices_equals_one_device_and_resumes_on_one(uninterrupted, tmp_path):
+    """The env batch split over 2 XLA host devices computes the one-device run's numbers (up to
+    the order of the cross-device sums), and its checkpoint continues on one device."""
+    out = tmp_path / "two-devices"
+    result = subprocess.run(
+        [sys.executable, "-m", "lstc_jax.train", *SMALL, "--devices", "2",
+         "--total-steps", str(6 * BATCH), "--out", str(out)],
+        cwd=REPO, env={**os.environ, "PYTHONPATH": str(REPO)}, capture_output=True, text=True,
+        timeout=600)
+    assert result.returncode == 0, result.stderr[-2000:]
+    close_rows(training_rows(out), training_rows(uninterrupted)[:6], rtol=1e-4)
+    assert main(["--resume", str(out), "--total-steps", str(12 * BATCH), "--no-progress"]) == 0
+    close_rows(training_rows(out), training_rows(uninterrupted), rtol=1e-3)
+
+
+def test_devices_must_split_the_envs_evenly():
+    result = subprocess.run(
+        [sys.executable, "-m", "lstc_jax.train", *SMALL, "--devices", "3", "--out", "unused"],
+        cwd=REPO, env={**os.environ, "PYTHONPATH": str(REPO)}, capture_output=True, text=True,
+        timeout=120)
+    assert result.returncode == 2
+    assert "--num-envs 16 must be a multiple of --devices 3" in result.stderr
+    assert not (REPO / "unused").exists()
+
+
+def test_importing_the_tools_leaves_jax_unstarted():
+    """``--devices`` sets up CPU devices after the imports: no module may start JAX's backend at
+    import (a jnp array made at module level does)."""
+    code = ("import lstc_jax.train, lstc_jax.sweep, lstc_jax.evaluate, envs.adapters.gymnasium; "
+            "from jax._src import xla_bridge; assert not xla_bridge.backends_are_initialized()")
+    result = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True,
+                            text=True, env={**os.environ, "PYTHONPATH": str(REPO)}, timeout=120)
+    assert result.returncode == 0, result.stderr[-2000:]
+
+
 def test_help_lists_every_flag():
     result = subprocess.run([sys.executable, "-m", "lstc_jax.train", "--help"], cwd=REPO,
                             env={**os.environ, "PYTHONPATH": str(REPO)}, capture_output=True,
                             text=True, timeout=120)
     assert result.returncode == 0
     for flag in ("--algo", "--total-steps", "--num-envs", "--seed", "--cost-limit", "--out",
-                 "--resume", "--learning-rate", "--lambda-s-init", "--alpha-l", "--window-length"):
+                 "--resume", "--devices", "--learning-rate", "--lambda-s-init", "--alpha-l", "--window-length"):
         assert flag in result.stdout
 
 

@@ -111,3 +111,19 @@ def test_the_learning_rates_anneal_over_the_papers_budget_unless_told(tmp_path):
     assert float(plan("--lr-anneal-steps", "0").hparams.lr_anneal_steps) == 0.0
     with pytest.raises(ValueError, match="lr_anneal_steps"):
         plan("--lr-anneal-steps", "-1")
+
+
+def test_device_meshes_name_the_flag_and_need_an_even_split():
+    from lstc_jax import sharding
+
+    visible = len(jax.devices())
+    if visible == 1:
+        assert sharding.env_mesh(None, 16) is None  # the default: every visible device
+    assert sharding.env_mesh(1, 7) is None  # one device: unsharded, any batch
+    with pytest.raises(ValueError, match=r"--devices must be in \[1, "):
+        sharding.env_mesh(visible + 1, 16)
+    with pytest.raises(ValueError, match="--devices must be at least 1"):
+        sharding.configure_cpu_devices(0)
+    if visible > 1:
+        with pytest.raises(ValueError, match="must be a multiple of --devices"):
+            sharding.env_mesh(visible, visible * 3 + 1)

@@ -1,8 +1,13 @@
 """``lstc_jax.sweep``: one jit(vmap) over seeds x values; a member equals the single run."""
 import csv
+import os
+import subprocess
+import sys
+from pathlib import Path
 
 import jax
 import numpy as np
+import pytest
 
 from lstc_jax.config import Hyperparams, RunConfig, StaticConfig
 from lstc_jax.metrics_log import read_jsonl
@@ -10,6 +15,7 @@ from lstc_jax.sweep import main, run_sweep, sweep_members
 from lstc_jax.train import get_trainer
 from lstc_jax.trainer import iteration_key, run_keys
 
+REPO = Path(__file__).resolve().parents[1]
 STATIC = StaticConfig(algo="lstc", num_envs=16, rollout_length=16, num_epochs=2, num_minibatches=2)
 RUN = RunConfig(env="probe:costly-shortcut", total_steps=4 * 256, eval_groups=2,
                 eval_episodes_per_group=3, eval_max_steps=60)
@@ -23,9 +29,18 @@ def test_members_are_the_product_of_seeds_and_values():
     ]
 
 
-def test_a_member_equals_the_single_run_with_its_seed_and_values(tmp_path):
-    members = sweep_members([3], {"cost_limit": [0.5, 2.0], "learning_rate": [1e-3]})
-    summary = run_sweep(STATIC, RUN, members, tmp_path, progress=False)
+MEMBERS = {"cost_limit": [0.5, 2.0], "learning_rate": [1e-3]}
+
+
+@pytest.fixture(scope="module")
+def one_device_sweep(tmp_path_factory):
+    out = tmp_path_factory.mktemp("sweep")
+    summary = run_sweep(STATIC, RUN, sweep_members([3], MEMBERS), out, progress=False)
+    return out, summary
+
+
+def test_a_member_equals_the_single_run_with_its_seed_and_values(one_device_sweep):
+    tmp_path, summary = one_device_sweep
     assert [row["member"] for row in summary] == [0, 1]
     for name in ("member_000.csv", "member_001.jsonl", "summary.csv", "summary.txt", "sweep.json"):
         assert (tmp_path / name).is_file()
@@ -50,6 +65,26 @@ def test_a_member_equals_the_single_run_with_its_seed_and_values(tmp_path):
         np.testing.assert_allclose(got, want, rtol=2e-4, atol=1e-6, err_msg=key)
     # The other member really differs (its cost limit moves lambda_l differently).
     assert other[-1]["lambda_l"] != swept[-1]["lambda_l"]
+
+
+@pytest.mark.slow  # a second compile of the vmapped trainer, in a process with 2 CPU devices
+def test_members_placed_across_two_devices_train_as_on_one(one_device_sweep, tmp_path):
+    one, _ = one_device_sweep
+    flags = ["--env", RUN.env, "--algo", STATIC.algo, "--num-envs", str(STATIC.num_envs),
+             "--rollout-length", str(STATIC.rollout_length), "--num-epochs",
+             str(STATIC.num_epochs), "--num-minibatches", str(STATIC.num_minibatches),
+             "--total-steps", str(RUN.total_steps), "--eval-groups", str(RUN.eval_groups),
+             "--eval-episodes-per-group", str(RUN.eval_episodes_per_group), "--eval-max-steps",
+             str(RUN.eval_max_steps), "--seeds", "3", "--cost-limit", "0.5", "2.0",
+             "--learning-rate", "1e-3", "--devices", "2", "--out", str(tmp_path), "--no-progress"]
+    result = subprocess.run([sys.executable, "-m", "lstc_jax.sweep", *flags], cwd=REPO,
+                            env={**os.environ, "PYTHONPATH": str(REPO)}, capture_output=True,
+                            text=True, timeout=600)
+    assert result.returncode == 0, result.stderr[-2000:]
+    for name in ("member_000.jsonl", "member_001.jsonl"):
+        for a, b in zip(read_jsonl(one / name), read_jsonl(tmp_path / name), strict=True):
+            for key in ("policy_loss", "lambda_l", "cumulative_cost", "episode_cost"):
+                np.testing.assert_allclose(a[key], b[key], rtol=1e-4, atol=1e-6, err_msg=key)
 
 
 def test_bad_sweep_values_are_refused_before_compiling(tmp_path, capsys):

@@ -1,57 +1,10 @@
 """MetaDrive's PG blocks as groups of lane-group segments (host-side numpy, float64).
 
-Every block is built from the *socket* of the block before it: the end of a straight n-lane road,
-given by the pose (point and heading) of that road's reference line, its left edge, which is the
-yellow centre line of MetaDrive's two-way road. A block is a list of ``Segment`` rows (the rows of
-``envs.safedrive.road.RoadMap``), the lane connections between them, its sockets (the straight
-roads the next block may attach to, in MetaDrive's socket order) and the route through the block
-to each socket. Only the driving direction of the ego is represented, plus the approach roads of
-the other arms of a junction; the opposite carriageway of an ordinary road is not a segment but is
-reserved for overlap checks (``Segment.reserve_left``).
-
-Geometry and parameters follow MetaDrive (``metadrive/component/pgblock/*.py``,
-``component/pg_space.py::BlockParameterSpace``), written afresh from these facts:
-
-* MetaDrive builds each road from its rightmost lane ("basic lane") and adds lanes to its left;
-  a curve radius is that lane's centre radius (``create_bend_straight`` + ``CreateRoadFrom``).
-  Here a lane of centre radius ``r`` (signed, + left) at offset ``d`` gives the reference-line
-  curvature ``1 / (r - d)``.
-* Straight ``S``: length U(40, 80).
-* Curve ``C``: rightmost-lane radius U(25, 60), angle U(45, 135) degrees, direction left/right
-  (``dir`` 0 = counter-clockwise = left), then a straight of length U(40, 80).
-* InRamp ``r`` (``InRampOnStraight``): ramp radius 40, angle 10 degrees, connecting part 20,
-  ramp 15, extra part 10, socket road 20, acceleration part U(20, 40). The main road runs
-  ``2*40*sin10 + 20*cos10 + 15 + 10`` metres, then the acceleration road (n main lanes plus the
-  acceleration lane), then the last ``lane_width`` metres of the main lanes (where MetaDrive draws
-  the merge taper), then the 20 m socket road. The single-lane ramp starts 10 m into the block,
-  ``2*40*(1-cos10) + 20*sin10 + lane_width`` right of the rightmost lane: 15 m straight, a 10
-  degree left bend, 20 m, a 10 degree right bend into the acceleration lane.
-* OutRamp ``R`` (``OutRampOnStraight``): the main road's first ``lane_width`` metres, then the
-  deceleration road (n lanes plus the deceleration lane) of length U(20, 40), then the socket road
-  of ``2*40*sin10 + 20*cos10 + 15 + 15`` metres; the ramp leaves the deceleration lane with a 10
-  degree right bend of radius 40, 20 m, a 10 degree left bend and a 15 m straight, then leaves the
-  map.
-* Roundabout ``O``: exit radius U(5, 15), inner radius U(15, 45), angle 60 degrees, exit roads 35 m.
-  Four parts, each: an entry bend (right, rightmost radius ``exit_radius``, 60 degrees), a ring
-  arc (left, rightmost radius ``(2n-1)*w + inner_radius``, ``2*60-90`` degrees), then either the
-  exit bend (right, ``exit_radius``, 60 degrees) and a 35 m exit road, or the next ring arc (left,
-  rightmost radius ``((2n-1)*w/2 + exit_radius)/cos60 - exit_radius``, ``180-2*60`` degrees) that
-  meets the next part's entry bend. The fourth part's exit leads back beside the entry road and
-  leaves the map.
-* Intersection ``X`` (``StdInterSection``: no lane-count change): radius 10, exit roads 35 m. From
-  every incoming arm: a right turn (rightmost lane radius 10), a straight of ``2*10 + (2n-1)*w``
-  and a left turn (leftmost lane radius ``10 + n*w``), each with all n lanes; all reference lines
-  are quarter circles of radius ``c = 10 + (n - 1/2)*w`` or straights of ``2c`` between the arms'
-  centre-line points on a square of side ``2c``. Sockets: right, straight, left exit.
-* T-intersection ``T`` (``StdTInterSection``): the intersection without arm ``t_type`` in
-  {0 right, 1 straight, 2 left}; the straight connector passing the missing arm gets a continuous
-  outer edge.
-
-Lane lines (left edge, right edge, lines between lanes) are MetaDrive's: roads have a continuous
-centre line and side; junction connectors have none except the continuous side of right turns;
-roundabout entry/exit bends have only their continuous outer side; ring arcs have a continuous
-inner edge; the acceleration/deceleration lane is separated by a broken line, with the stretch
-beside the merge taper broken.
+Each block (Straight, Curve, InRamp, OutRamp, Roundabout, X and T intersections) is built from the
+socket of the block before it and returns its ``Segment`` rows (the rows of
+``envs.safedrive.road.RoadMap``), lane connections, sockets and routes, with MetaDrive's geometry,
+parameter ranges and lane lines. Only the ego's driving direction is a segment; the opposite
+carriageway is reserved for overlap checks. Each block's geometry in full: ``docs/simulator.md``.
 """
 from __future__ import annotations
 

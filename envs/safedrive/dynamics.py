@@ -1,61 +1,11 @@
 """Vehicle dynamics shared by the ego car and the traffic cars.
 
-One function, :func:`step_vehicle`, advances any number of vehicles by one control step (0.1 s)
-from MetaDrive's normalised action ``[steering, throttle_brake]`` in [-1, 1]. It is pure ``jnp``,
-jittable, differentiable almost everywhere, and broadcasts over any leading dimensions: a batch
-of envs times K vehicles is just arrays of shape (B, K).
-
-The model approximates MetaDrive's Bullet raycast car (MetaDrive 0.4.3, 5 physics substeps of
-0.02 s per control step) and was calibrated against recorded MetaDrive ego traces
-(``experiments/calibrate_dynamics.py``). It has three parts.
-
-Longitudinal (closed form per control step). Forces are set once per step from the speed at the
-start of the step, as MetaDrive does:
-
-* ``a1 > 0`` and speed <= the 80 km/h engine cut: acceleration ``a1 * max_accel``. In Bullet the
-  engine impulse replaces the wheels' rolling friction, so there is no coasting drag on top.
-* ``a1 == 0``, or the engine is cut: MetaDrive's idle brake (2.0 N*s per wheel and physics
-  substep) gives a constant coasting deceleration ``idle_brake_decel`` (0.364 m/s^2 for the ego).
-* ``a1 < 0``: deceleration ``min(|a1| * brake_gain, brake_friction_ratio * wheel_friction * g)``;
-  the friction cap is what full braking reaches (about 11.2 m/s^2 for the ego).
-* While turning, a drag ``turn_drag * |yaw_rate|`` is subtracted (tyre scrub).
-* No reverse: the speed is clamped at 0, and a vehicle at rest with no throttle stays at rest.
-* The distance travelled in the step is ``dt * (v_old + distance_blend * (v_new - v_old))``;
-  MetaDrive's recorded positions match ``distance_blend = 0.2`` exactly (a timing detail of its
-  Bullet substeps, taken as measured).
-
-Lateral (integrated over ``n_substeps`` substeps). Two lagged states respond to the steering
-action ``a0``; each substep first moves the car with the current curvature and then updates
-them (Bullet's order: integrate the body, then apply the wheel forces):
-
-* the applied front-wheel angle ``steer`` follows the command ``a0 * max_steer`` with a first
-  order lag ``steer_time_constant``;
-* the steady-state path curvature of the car's centre is that of a kinematic bicycle with an
-  effective wheelbase ``L = wheelbase * wheelbase_scale`` and a linear understeer gradient
-  ``K`` (rad per m/s^2 of lateral acceleration)::
-
-      kappa_ss = tan(steer) * cos(beta_ss) / (L + K * v^2),
-      beta_ss = atan(slip_arm * tan(steer) / L),
-
-  limited so that the lateral acceleration ``v^2 * |kappa|`` stays under
-  ``lateral_friction_ratio * wheel_friction * g``;
-* the actual path curvature ``curvature`` follows ``kappa_ss`` with a first-order lag
-  ``curvature_time_constant`` (the build-up of the tyre side forces);
-* the heading grows by ``distance * curvature`` and the centre moves along ``heading + beta``
-  with the body slip angle ``beta = atan(slip_arm * curvature)``, where ``slip_arm`` is the
-  distance from the centre back to the point of the body that has no sideways velocity
-  (the rear axle of a kinematic bicycle).
-
-Yaw energy. Spinning the body up takes kinetic energy from the forward motion and unwinding
-gives it back: ``v^2 + (I/m) * yaw_rate^2`` is the same before and after the lateral update
-(``I/m = yaw_inertia_scale * (length^2 + width^2) / 12``). This reproduces the speed dip at
-turn-in seen in MetaDrive (about 5 % at 3 m/s and 20 deg of wheel angle).
-
-Positive steering turns left: the heading grows (counter-clockwise) and the car moves to +y when
-it starts heading +x. Headings are wrapped to [-pi, pi).
-
-Non-finite actions are treated as 0 and finite actions are clipped to [-1, 1], so no action can
-produce NaN or inf.
+:func:`step_vehicle` advances any number of vehicles (any leading shape, e.g. (B, K)) by one
+0.1 s control step from MetaDrive's action ``[steering, throttle_brake]`` in [-1, 1]: a closed-form
+longitudinal step (engine, idle brake, friction-capped brake, no reverse), a lateral model of two
+lagged states (wheel angle, path curvature) over substeps, and yaw-energy conservation. Calibrated
+on recorded MetaDrive ego traces (``experiments/calibrate_dynamics.py``). Positive steering turns
+left; non-finite actions count as 0. The model in full: ``docs/simulator.md``.
 """
 from __future__ import annotations
 

@@ -17,6 +17,18 @@ def save_png(image, path) -> Path:
     return path
 
 
+def save_figure(fig, path, title: str | None = None) -> Path:
+    """Lay out a matplotlib ``Figure`` (with ``title`` as its suptitle, when given) and write it
+    to ``path`` (PNG by its suffix), creating the folder."""
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    return path
+
+
 def save_gif(frames: Sequence[np.ndarray], path, fps: float = 10.0) -> Path:
     """Write frames (each (H, W, 3) uint8) as a looping GIF at ``fps`` frames per second.
 

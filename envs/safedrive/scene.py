@@ -30,6 +30,7 @@ import math
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from envs.safedrive import dynamics, generator
 from envs.safedrive.road import RoadMap, frenet_to_world
@@ -39,8 +40,9 @@ from envs.safedrive.types import CONES_PER_SCENE, EnvParams, StaticObjects, Traf
 #: MetaDrive's ``TrafficObjectManager``: ``if rand() > PROHIBIT_SCENE_PROB (0.67)`` the taper.
 CONE_SCENE_PROB = 1.0 - 0.67
 CONE_CENTRE_FROM_END = 15.0
-CONE_LONGITUDES = jnp.arange(-12.0, 11.0, 2.0)
-CONE_LATERALS = jnp.array([0.0, 1.0, 2.0, 3.0, 3.0, 3.0, 3.0, 3.0, 3.0, 2.0, 1.0, 0.0])
+# numpy, not jnp: a jnp array made at import would start JAX's backend before --devices is read.
+CONE_LONGITUDES = np.arange(-12.0, 11.0, 2.0, dtype=np.float32)
+CONE_LATERALS = np.array([0.0, 1.0, 2.0, 3.0, 3.0, 3.0, 3.0, 3.0, 3.0, 2.0, 1.0, 0.0], np.float32)
 CONE_RADIUS = 0.2
 TRIANGLE_RADIUS = 0.5
 TRIANGLE_BEHIND = 10.0

@@ -1,54 +1,11 @@
 """IDM traffic that follows lanes through junctions, merges and overtakes, after MetaDrive's
 ``IDMPolicy``.
 
-Longitudinal control is MetaDrive's IDM as its source has it, mixed units included (speeds in
-km/h, distances in metres)::
-
-    acc = 1 * (1 - (v / v0) ** 10) - (d_star / d) ** 2
-    d_star = 10 + 1.5 * v + v * dv / (2 * sqrt(5))
-
-with ``v`` the car's speed and ``dv = v - v_front`` in km/h, ``d`` the centre distance (m) to the
-nearest obstacle ahead within 30 m (cars, the ego, cones, barriers, broken-down cars, the end of
-a lane that stops, a car it yields to at a junction) and ``v0 = traffic_speed_kmh`` (5 km/h,
-MetaDrive's creep speed, while a forced merge waits for a gap). ``acc`` clipped to [-1, 1] is
-the throttle/brake action, fed to the same longitudinal vehicle model as the ego.
-
-Lanes and routes. Every step each car plans its lane ``PLAN_AHEAD`` segments ahead through the
-road table (``road.lane_successors``), picking a random exit wherever a lane continues into more
-than one segment. The pick at the car's n-th segment is a hash of ``(route_seed, n)``, so the plan
-never changes as the car advances and no random key is drawn. The car follows the plan and leaves
-the map where its lane has no successor segment at all. Obstacles are found along the plan (and
-the segment behind, for rear gaps), at their lane-metre distance along the car's lane.
-
-Lane changes (on roads with broken lane lines only): every 50 steps a car whose leader is in the
-way, the car and its leader both more than 3 km/h off ``traffic_speed_kmh``, may move to an
-adjacent lane whose leader is more than 10 km/h faster (100 km/h when the lane is empty ahead)
-and whose front and rear gaps both exceed 15 m, the left lane first. A car whose
-lane stops at the end of its segment (an in-ramp's acceleration lane) must merge into the
-neighbouring lane that continues (MetaDrive's forced lane change): it moves when the rear gap
-there exceeds 15 m and the front gap 5 m, and creeps at 5 km/h until then. The lateral move is a
-first-order approach to the target lane centre (time constant 1 s, at most 1.5 m/s and 0.25 m per
-metre driven sideways, heading at most 0.25 rad off the lane's). A car changing lanes occupies
-both lanes for the others; leftward changes start on even steps and rightward ones on odd steps,
-so two cars never merge into the same gap at once. While it changes lanes a car follows the
-nearest obstacle in its target lane and any vehicle overlapping its body, as MetaDrive's IDM
-follows its target lane's front object: the cones of the lane it leaves no longer hold it.
-
-Junctions (``junctions=True``, maps with intersections or roundabouts): a reservation of
-junction lanes (``junction_wait``). Which lanes of a junction cross, merge or diverge is
-precomputed per map (``RoadMap.junction_clear``, ``envs.safedrive.junctions``). A car within
-``LOOK_AHEAD`` of its next junction lane requests it and stops before it until no car (nor the
-ego) on a lane in its way still has its rear short of their conflict and no nearer request in
-its way goes first; a car too close to stop is committed and goes. Cars never change lanes
-inside a junction or within ``LOOK_AHEAD`` of one, so a car holds one lane all through. Traffic
-also stops for the ego standing in its lane on its current segment (junction segments overlap,
-so the ego's own localisation may name another), except a car the ego has just run into
-(``pushed_by_ego``), which drives on as MetaDrive's would. An ego queued behind a car in the
-car's lane is never in that car's way.
-
-Deviation from MetaDrive: traffic cars are lane followers in Frenet coordinates, not PID-steered
-bicycle models; junction right of way is a lane reservation (nearest request first), not
-MetaDrive's physics-level contacts; cars are removed only when they drive past an end of the map.
+Each step every car plans its lane ahead through the road table (random exits keyed by a hash, so
+the plan never changes), follows the nearest obstacle along that plan with MetaDrive's IDM (its
+mixed units included), changes lanes on broken lines when the gaps allow, merges where its lane
+ends, and, on maps with junctions, reserves junction lanes (nearest request first). Cars are lane
+followers in Frenet coordinates. The rules and their constants in full: ``docs/simulator.md``.
 """
 from __future__ import annotations
 

@@ -10,6 +10,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 
+from envs.safedrive.media import save_figure
 from envs.safedrive.viewer import (CRASH, PLOT_BACKGROUND, PLOT_EDGE, PLOT_LINE, PLOT_ROAD,
                                    _draw_road, _rgb, road_geometry, to_numpy)
 
@@ -97,8 +98,4 @@ def plot_trajectories(road, trajectories: Sequence, crash_points: Sequence, path
     ax.legend(handles=handles, loc="best", fontsize=8, framealpha=0.85)
     if title:
         ax.set_title(title)
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path)
-    return path
+    return save_figure(fig, path)

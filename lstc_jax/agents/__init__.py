@@ -61,10 +61,11 @@ def get_spec(name: str) -> AgentSpec:
     return REGISTRY[name]
 
 
-def make_trainer(config, env, env_params):
-    """The trainer of ``config.algo`` for ``env`` trained with ``env_params``."""
+def make_trainer(config, env, env_params, mesh=None):
+    """The trainer of ``config.algo`` for ``env`` trained with ``env_params``; with a ``mesh``
+    (``lstc_jax.sharding.env_mesh``) its env batch is split over the mesh's devices."""
     spec = get_spec(config.algo)
-    return spec.trainer_class()(config, env, env_params, spec)
+    return spec.trainer_class()(config, env, env_params, spec, mesh)
 
 
 _PPO = "lstc_jax.agents.ppo.agent:PPOTrainer"
