@@ -112,6 +112,7 @@ def main(argv=None):
                    episode_ends_per_step=round(total_ends / (args.repeats * args.steps), 2),
                    peak_rss_mb=round(peak_mb, 1), traffic_density=args.traffic_density,
                    accident_prob=args.accident_prob, backend=jax.default_backend(),
+                   jax=jax.__version__,
                    **({} if device_peak is None else
                       {"device_peak_mb": round(device_peak / 2**20, 1)}))
         if args.json:

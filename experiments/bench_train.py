@@ -86,6 +86,7 @@ def bench(algo: str, env_name: str, num_envs: int, rollout_length: int, epochs: 
         "rollout_share": round(rollout_s / (rollout_s + update_s), 3),
         "minutes_per_1e7_steps": round(1e7 / (batch / iteration_s) / 60, 2),
         "devices": 1 if mesh is None else mesh.size, "backend": jax.default_backend(),
+        "jax": jax.__version__,
     }
 
 

@@ -25,7 +25,8 @@ def test_brax_env_matches_safedrive_step_for_step():
     for _ in range(5):
         b_state = b_step(b_state, action)
         s_state, ts = s_step(s_state, action, params)
-    np.testing.assert_array_equal(np.asarray(b_state.obs), np.asarray(ts.obs))
-    assert float(b_state.reward) == float(ts.reward)
+    # Two compilations of the same step: XLA may fuse them differently (1 ulp on jax 0.12).
+    np.testing.assert_allclose(np.asarray(b_state.obs), np.asarray(ts.obs), rtol=1e-6, atol=1e-7)
+    np.testing.assert_allclose(float(b_state.reward), float(ts.reward), rtol=1e-6, atol=1e-7)
     assert set(b_state.metrics) >= {"cost", "crash_vehicle", "out_of_road", "arrive_dest"}
     assert brax_env.observation_size == 49 and brax_env.action_size == 2
