@@ -1,6 +1,10 @@
 """The algorithm registry: every algorithm keeps its numbers, a new one is a few lines, and
 TRPO-Lag's trust-region parts against closed forms."""
 import json
+import os
+import subprocess
+import sys
+from pathlib import Path
 
 import jax.numpy as jnp
 import numpy as np
@@ -16,6 +20,8 @@ from lstc_jax.config import Hyperparams, StaticConfig, for_algo, validate_static
 from lstc_jax.testing.agent_reference import REFERENCE_FILE, reference_metrics
 from lstc_jax.testing.probe_envs import CostlyShortcutProbe
 from lstc_jax.trainer import iteration_key, run_keys
+
+REPO = Path(__file__).resolve().parents[1]
 
 
 # lstc runs every part of the shared path (both constraints); the others, one compile each, run
@@ -34,6 +40,22 @@ def test_each_algorithm_gives_the_numbers_it_gave_before_the_registry(algo):
     got = reference_metrics(algo, agents.make_trainer)
     assert set(expected) <= set(got)
     for name, value in expected.items():
+        np.testing.assert_allclose(got[name], value, rtol=1e-4, atol=1e-6, err_msg=name)
+
+
+def test_the_reference_numbers_hold_with_the_envs_split_over_four_devices():
+    """The same three lstc iterations with the env batch split over 4 XLA host devices
+    (``lstc_jax.sharding``), in a process of its own (the device count is fixed at start)."""
+    code = ("import json, sys; from lstc_jax import sharding; sharding.configure_cpu_devices(4); "
+            "from lstc_jax.agents import make_trainer; "
+            "from lstc_jax.testing.agent_reference import reference_metrics; "
+            "print(json.dumps(reference_metrics('lstc', lambda c, e, p: make_trainer("
+            "c, e, p, sharding.env_mesh(4, c.num_envs)))))")
+    result = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True,
+                            text=True, env={**os.environ, "PYTHONPATH": str(REPO)}, timeout=600)
+    assert result.returncode == 0, result.stderr[-2000:]
+    got = json.loads(result.stdout.strip().splitlines()[-1])
+    for name, value in json.loads(REFERENCE_FILE.read_text())["lstc"].items():
         np.testing.assert_allclose(got[name], value, rtol=1e-4, atol=1e-6, err_msg=name)
 
 
