@@ -79,8 +79,8 @@ def run_sweep(
     static: cfg.StaticConfig, run: cfg.RunConfig, members: list[dict[str, Any]], out: Path,
     progress: bool = True, devices: int | None = None,
 ) -> list[dict[str, Any]]:
-    """Train every member together, the members placed across ``devices`` devices (every
-    visible one when None); returns one summary row per member."""
+    """Train every member together, the members placed across ``devices`` devices (when None:
+    as many visible devices as split the members evenly); returns one summary row per member."""
     from tqdm import tqdm
 
     cfg.validate_static(static)
