@@ -176,9 +176,13 @@ EVAL_POLICIES = ("mean", "expected", "sample")
 def policy_fn(networks: Networks, policy: str = "mean"):
     """``act(params, obs, key) -> action`` of one of ``EVAL_POLICIES`` (obs (B, D) -> (B, A);
     the key is used only by ``"sample"``); ``ValueError`` for another name."""
+    _check_policy(policy)
+    return lambda params, obs, key=None: policy_action(networks, params, obs, policy, key)
+
+
+def _check_policy(policy: str) -> None:
     if policy not in EVAL_POLICIES:
         raise ValueError(f"eval policy must be one of {', '.join(EVAL_POLICIES)}, got {policy!r}")
-    return lambda params, obs, key=None: policy_action(networks, params, obs, policy, key)
 
 
 def policy_action(networks: Networks, params: NetworkParams, obs: jax.Array, policy: str,
@@ -193,4 +197,4 @@ def policy_action(networks: Networks, params: NetworkParams, obs: jax.Array, pol
         return expected_action(networks, params, obs)
     if policy == "sample":
         return sample_action(networks, params, obs, key)[1]
-    raise ValueError(f"eval policy must be one of {', '.join(EVAL_POLICIES)}, got {policy!r}")
+    _check_policy(policy)  # raises: none of the above
