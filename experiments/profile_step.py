@@ -58,7 +58,7 @@ def main(argv=None) -> int:
     import envs
     from envs.safedrive import contacts, dynamics, feasibility, observation, traffic
     from envs.safedrive.road import localize, world_to_frenet
-    from envs.safedrive.types import Boxes, road_view
+    from envs.safedrive.types import road_view
 
     env = envs.make(args.env)
     p = env.default_params
@@ -99,10 +99,9 @@ def main(argv=None) -> int:
                                           c.num_lidar_rays, p.lidar_range)
 
     def stage_ttc(st, a):
-        kin, o = st.ego.kin, st.objects
-        ego = Boxes(xy=jnp.stack([kin.x, kin.y]), heading=kin.heading, length=st.ego.spec.length,
-                    width=st.ego.spec.width, speed=kin.speed, valid=jnp.bool_(True))
-        return feasibility.min_ttc(ego, observation.all_boxes(st.traffic, o), o, p.lidar_range)
+        o = st.objects
+        return feasibility.min_ttc(observation.ego_box(st.ego), observation.all_boxes(st.traffic, o),
+                                   o, p.lidar_range)
 
     def stage_observation(st, a):
         road = road_view(p.maps, st.map_index)

@@ -29,8 +29,7 @@ from envs.safedrive import (contacts, dynamics, feasibility, generator, observat
 from envs.safedrive.road import (LINE_CONTINUOUS, RoadMap, frenet_on_segment, frenet_to_world,
                                  localize, reference_pose, world_to_frenet)
 from envs.safedrive.config import EnvConfig, validate_params
-from envs.safedrive.types import (OBS_SIZE, Boxes, EgoState, EnvParams, Info, State, road_of,
-                                  road_view)
+from envs.safedrive.types import OBS_SIZE, EgoState, EnvParams, Info, State, road_of, road_view
 
 @struct.dataclass
 class StepEvents:
@@ -267,9 +266,7 @@ class SafeDriveEnv(Environment[State, EnvParams]):
                                           self.config.num_lidar_rays, params.lidar_range)
         obs = jnp.concatenate([ego_obs, navi, scan]).astype(jnp.float32)
 
-        ego_box = Boxes(xy=xy, heading=kin.heading, length=ego.spec.length,
-                        width=ego.spec.width, speed=kin.speed, valid=jnp.bool_(True))
-        ttc = feasibility.min_ttc(ego_box, boxes, objects, params.lidar_range)
+        ttc = feasibility.min_ttc(observation.ego_box(ego), boxes, objects, params.lidar_range)
         _, lane_heading = reference_pose(road, ego.seg, ego.s)
         rel_heading = dynamics.wrap_angle(kin.heading - lane_heading)
         width = road.road_width[ego.seg]

@@ -107,6 +107,13 @@ def all_boxes(traffic, objects) -> Boxes:
                  valid=jnp.concatenate([traffic.valid, objects.box_valid]))
 
 
+def ego_box(ego) -> Boxes:
+    """The ego's own box (an ``EgoState``: its pose, size and speed), scalar fields."""
+    kin = ego.kin
+    return Boxes(xy=jnp.stack([kin.x, kin.y]), heading=kin.heading, length=ego.spec.length,
+                 width=ego.spec.width, speed=kin.speed, valid=jnp.bool_(True))
+
+
 def lidar_features(xy, heading, boxes: Boxes, objects, num_rays: int, max_range):
     """(num_rays,) lidar over ``boxes`` (from :func:`all_boxes`) and the objects' circles."""
     return lidar.lidar_scan(xy, heading, boxes.xy, boxes.heading, boxes.length, boxes.width,
