@@ -1,7 +1,7 @@
 """Env throughput: SafeDrive steps/s with random actions and auto-reset.
 
     python experiments/bench_env.py                      # 1, 256, 1024, 4096 envs
-    python experiments/bench_env.py --devices 2 --json   # the batch split over 2 devices
+    python experiments/bench_env.py --devices 1 2 --json # each size on 1, then 2 devices
     python experiments/bench_env.py --env SafeDrive-v0   # Straight/Curve maps only
     python experiments/bench_env.py --churn low high     # also with episodes cut at 30 steps
 
@@ -30,9 +30,10 @@ def parse_args(argv=None):
     p.add_argument("--num-envs", type=int, nargs="+", default=[1, 256, 1024, 4096])
     p.add_argument("--steps", type=int, default=100, help="env steps per timed call (>= 1)")
     p.add_argument("--repeats", type=int, default=3, help="timed calls per size (>= 1)")
-    p.add_argument("--devices", type=int, default=None,
-                   help="devices to split the batch over (default: every visible device; on a "
-                        "CPU, that many XLA host devices are set up)")
+    p.add_argument("--devices", type=int, nargs="+", default=None,
+                   help="device layouts to measure, each splitting the batch over that many "
+                        "devices (default: every visible device; on a CPU, as many XLA host "
+                        "devices as the largest are set up)")
     p.add_argument("--traffic-density", type=float, default=0.12)
     p.add_argument("--accident-prob", type=float, default=0.8)
     p.add_argument("--env", default="SafeDrive-v1",
@@ -42,9 +43,11 @@ def parse_args(argv=None):
                    help="low: the env's horizon (1000); high: a 30-step horizon")
     p.add_argument("--json", action="store_true", help="print one JSON object per line")
     args = p.parse_args(argv)
-    for name in ("steps", "repeats", "devices"):
-        if getattr(args, name) is not None and getattr(args, name) < 1:
+    for name in ("steps", "repeats"):
+        if getattr(args, name) < 1:
             p.error(f"--{name} must be >= 1, got {getattr(args, name)}")
+    if args.devices is not None and min(args.devices) < 1:
+        p.error(f"--devices values must be >= 1, got {args.devices}")
     if any(n < 1 for n in args.num_envs):
         p.error("--num-envs values must be >= 1")
     return args
@@ -59,17 +62,19 @@ def main(argv=None):
     from lstc_jax import sharding
 
     if args.devices is not None:
-        sharding.configure_cpu_devices(args.devices)
+        sharding.configure_cpu_devices(max(args.devices))
     if args.env not in envs.registered():
         sys.exit(f"--env must be one of {envs.registered()}, got {args.env!r}")
     env = envs.make(args.env)
 
-    for churn, num_envs in [(c, n) for c in args.churn for n in args.num_envs]:
+    layouts = args.devices or [None]
+    for churn, num_envs, devices in [(c, n, d) for c in args.churn for n in args.num_envs
+                                     for d in layouts]:
         params = env.make_params(traffic_density=args.traffic_density,
                                  accident_prob=args.accident_prob,
                                  **({"horizon": HIGH_CHURN_HORIZON} if churn == "high" else {}))
         try:  # the trainer's sharding: one global batch, its env axis split over the devices
-            mesh = sharding.env_mesh(args.devices, num_envs)
+            mesh = sharding.env_mesh(devices, num_envs)
         except ValueError as error:
             print(f"skipping {num_envs} envs: {error}", file=sys.stderr)
             continue

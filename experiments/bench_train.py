@@ -12,7 +12,8 @@ update half of an iteration separately (each compiled on its own) for the split.
 
 Keys of each JSON line: algo, env, churn, episode_ends_per_step, num_envs, rollout_length, batch, compile_s, steps_per_s,
 iteration_s, rollout_s, update_s, rollout_share, minutes_per_1e7_steps, devices, backend.
-``--devices N`` splits the envs over N devices as training does (``lstc_jax.sharding``).
+``--devices 1 2`` measures each layout in turn, the envs split over that many devices as training
+does (``lstc_jax.sharding``).
 """
 from __future__ import annotations
 
@@ -102,16 +103,20 @@ def main() -> None:
     parser.add_argument("--iterations", type=int, default=3, help="timed iterations (best kept)")
     parser.add_argument("--churn", nargs="+", choices=("low", "high"), default=["low"],
                         help="low: the env's horizon (1000); high: a 30-step horizon")
-    parser.add_argument("--devices", type=int, default=None,
-                        help="devices to split the envs over (default: every visible device; "
-                             "on a CPU, that many XLA host devices are set up)")
+    parser.add_argument("--devices", type=int, nargs="+", default=None,
+                        help="device layouts to measure, each splitting the envs over that many "
+                             "devices (default: every visible device; on a CPU, as many XLA "
+                             "host devices as the largest are set up)")
     parser.add_argument("--json", action="store_true", help="one JSON object per line")
     args = parser.parse_args()
     if args.devices is not None:
-        sharding.configure_cpu_devices(args.devices)
-    for algo, churn in [(a, c) for a in args.algos for c in args.churn]:
+        if min(args.devices) < 1:
+            parser.error(f"--devices values must be >= 1, got {args.devices}")
+        sharding.configure_cpu_devices(max(args.devices))
+    for algo, churn, devices in [(a, c, d) for a in args.algos for c in args.churn
+                                 for d in (args.devices or [None])]:
         result = bench(algo, args.env, args.num_envs, args.rollout_length, args.num_epochs,
-                       args.num_minibatches, args.iterations, churn, args.devices)
+                       args.num_minibatches, args.iterations, churn, devices)
         if args.json:
             print(json.dumps(result), flush=True)
         else:

@@ -36,7 +36,7 @@ from lstc_jax.train import read_config
 
 def load_params(directory: Path, networks, env):
     """The network parameters stored in ``directory``'s checkpoint."""
-    payload = serialization.msgpack_restore((directory / ckpt.CHECKPOINT_NAME).read_bytes())
+    payload = ckpt.read_payload(directory)
     template = nets_lib.init_network_params(networks, jax.random.PRNGKey(0), env.observation_size,
                                             env.action_size, jnp.float32(-0.5))
     return serialization.from_state_dict(template, payload["state"]["params"])

@@ -2,11 +2,16 @@
 
 One file holds the whole state and a small metadata dict. It is written to a temporary file in
 the same folder, flushed to disk and renamed over the old one, so a crash leaves either the old
-or the new checkpoint, never a torn one. Typed PRNG keys are stored as their raw key data.
+or the new checkpoint, never a torn one. The checkpoint before it is kept beside it
+(``checkpoint.previous.msgpack``): when the newest cannot be read, loading falls back to it and
+says so, so a damaged file costs one checkpoint interval, not the run. Typed PRNG keys are stored
+as their raw key data. The state is stored whole, however many devices or processes held it
+(every process gathers it; only process 0 writes), so any device or process count resumes it.
 """
 from __future__ import annotations
 
 import os
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -16,7 +21,10 @@ import msgpack
 import numpy as np
 from flax import serialization
 
+from lstc_jax import sharding
+
 CHECKPOINT_NAME = "checkpoint.msgpack"
+PREVIOUS_NAME = "checkpoint.previous.msgpack"
 
 
 def _is_typed_key(x: Any) -> bool:
@@ -24,8 +32,10 @@ def _is_typed_key(x: Any) -> bool:
 
 
 def _to_storable(tree: Any) -> Any:
-    return jax.tree_util.tree_map(
-        lambda x: np.asarray(jax.random.key_data(x)) if _is_typed_key(x) else np.asarray(x), tree)
+    """Host numpy copies of every leaf (typed keys as key data), whole even where the leaf is
+    split over several processes' devices (a collective then: every process must call it)."""
+    return sharding.host_copy(jax.tree_util.tree_map(
+        lambda x: jax.random.key_data(x) if _is_typed_key(x) else x, tree))
 
 
 def atomic_write_bytes(path: Path, data: bytes) -> None:
@@ -48,36 +58,66 @@ def atomic_write_bytes(path: Path, data: bytes) -> None:
 
 
 def save_checkpoint(directory: Path, train_state: Any, meta: dict[str, Any]) -> Path:
-    """Save ``train_state`` and ``meta`` (JSON-like values) to ``directory/checkpoint.msgpack``."""
-    state_dict = serialization.to_state_dict(_to_storable(jax.device_get(train_state)))
-    payload = serialization.msgpack_serialize({"state": state_dict, "meta": meta})
+    """Save ``train_state`` and ``meta`` (JSON-like values) to ``directory/checkpoint.msgpack``,
+    the checkpoint it replaces moving to ``checkpoint.previous.msgpack``. Every process of a
+    multi-process run calls it (the state is gathered); only process 0 writes."""
+    state_dict = serialization.to_state_dict(_to_storable(train_state))
     path = Path(directory) / CHECKPOINT_NAME
+    if not sharding.is_writer():
+        return path
+    payload = serialization.msgpack_serialize({"state": state_dict, "meta": meta})
+    if path.is_file():
+        # A crash right after this rename leaves only the previous file, which loading falls
+        # back to.
+        os.replace(path, path.with_name(PREVIOUS_NAME))
     atomic_write_bytes(path, payload)
     return path
 
 
 def has_checkpoint(directory: Path) -> bool:
-    return (Path(directory) / CHECKPOINT_NAME).is_file()
+    return any((Path(directory) / name).is_file() for name in (CHECKPOINT_NAME, PREVIOUS_NAME))
 
 
-def read_payload(directory: Path) -> dict[str, Any]:
-    """The stored ``{"state": ..., "meta": ...}``; ``ValueError`` naming the file when it cannot
-    be read (truncated, corrupt, or not a checkpoint)."""
-    path = Path(directory) / CHECKPOINT_NAME
+def _read_file(path: Path) -> dict[str, Any]:
     try:
         payload = serialization.msgpack_restore(path.read_bytes())
+    except FileNotFoundError:
+        raise ValueError(f"checkpoint {path} is missing") from None
     except (ValueError, TypeError, KeyError, msgpack.UnpackException) as error:
-        raise ValueError(f"checkpoint {path} is unreadable (truncated or corrupt: {error}); "
-                         "resume from a run folder with an intact checkpoint") from None
+        raise ValueError(f"checkpoint {path} is unreadable (truncated or corrupt: "
+                         f"{error})") from None
     if not isinstance(payload, dict) or "state" not in payload:
         raise ValueError(f"checkpoint {path} is not a checkpoint of this project (no train state)")
     return payload
 
 
+def read_payload(directory: Path, quiet: bool = False) -> dict[str, Any]:
+    """The stored ``{"state": ..., "meta": ...}`` of the newest readable checkpoint: the newest
+    file, else (with a warning on stderr unless ``quiet``) the previous one. ``ValueError``
+    naming the files when neither can be read (truncated, corrupt, or not a checkpoint)."""
+    newest = Path(directory) / CHECKPOINT_NAME
+    try:
+        return _read_file(newest)
+    except ValueError as newest_error:
+        previous = newest.with_name(PREVIOUS_NAME)
+        if not previous.is_file():
+            raise ValueError(f"{newest_error}; resume from a run folder with an intact "
+                             "checkpoint") from None
+        try:
+            payload = _read_file(previous)
+        except ValueError as previous_error:
+            raise ValueError(f"{newest_error}; {previous_error}") from None
+        if not quiet:
+            print(f"warning: {newest_error}; using the previous checkpoint {previous} "
+                  f"(iteration {payload.get('meta', {}).get('iteration', '?')})", file=sys.stderr)
+        return payload
+
+
 def load_checkpoint(directory: Path, template: Any) -> tuple[Any, dict[str, Any]]:
-    """Restore a state shaped like ``template``; ``ValueError`` when the file does not fit it."""
+    """Restore a state shaped like ``template`` from the newest readable checkpoint
+    (``read_payload``); ``ValueError`` when it does not fit."""
     path = Path(directory) / CHECKPOINT_NAME
-    payload = read_payload(directory)
+    payload = read_payload(directory, quiet=True)
     storable_template = _to_storable(template)
     try:
         restored = serialization.from_state_dict(storable_template, payload["state"])

@@ -86,3 +86,13 @@ class MetricsLog:
     def close(self) -> None:
         self._csv.close()
         self._jsonl.close()
+
+
+class NoLog:
+    """``MetricsLog``'s interface, writing nothing: the log of a process that is not process 0."""
+
+    def write(self, row: dict[str, Any]) -> None:
+        del row
+
+    def close(self) -> None:
+        pass

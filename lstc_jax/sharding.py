@@ -8,6 +8,10 @@ same on every device. The minibatch permutation is the global one, so a run with
 envs and seed computes the same numbers on 1, 2 or 4 devices, up to the float reassociation of
 those sums. Nothing here is home-made communication: only ``Mesh``, ``NamedSharding`` and
 ``with_sharding_constraint``.
+
+Several processes (hosts) join through ``jax.distributed`` (``initialize_processes``); the mesh
+then spans every process's devices, each process steps the envs on its own devices, and only
+process 0 writes files (``is_writer``). On a CPU the cross-process collectives run on gloo.
 """
 from __future__ import annotations
 
@@ -21,6 +25,39 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 ENV_AXIS = "envs"
 #: Name of the mesh axis a sweep's members are placed along.
 MEMBER_AXIS = "members"
+
+
+#: Environment variables read when the coordinator flags are not given (JAX itself reads the first).
+PROCESS_ENV_VARS = ("JAX_COORDINATOR_ADDRESS", "JAX_NUM_PROCESSES", "JAX_PROCESS_ID")
+
+
+def initialize_processes(coordinator_address: str, num_processes: int, process_id: int) -> None:
+    """Join a ``num_processes``-process run as process ``process_id`` through
+    ``jax.distributed`` (process 0 serves ``coordinator_address``, ``host:port``). Must run
+    before JAX's first computation; on a CPU it selects gloo for the cross-process collectives."""
+    if not 0 <= process_id < num_processes:
+        raise ValueError(f"--process-id must be in [0, {num_processes - 1}], got {process_id}")
+    jax.config.update("jax_cpu_collectives_implementation", "gloo")
+    jax.distributed.initialize(coordinator_address, num_processes, process_id)
+
+
+def is_writer() -> bool:
+    """Whether this process writes the run's files (process 0; the only one without
+    ``jax.distributed``)."""
+    return jax.process_index() == 0
+
+
+def host_copy(tree: Any) -> Any:
+    """Numpy copies of every leaf of ``tree``, whole: a leaf split over other processes' devices
+    is gathered (a collective: every process must call this)."""
+    from jax.experimental import multihost_utils
+
+    def fetch(x):
+        if isinstance(x, jax.Array) and not x.is_fully_addressable and not x.is_fully_replicated:
+            return np.asarray(multihost_utils.process_allgather(x, tiled=True))
+        return np.asarray(jax.device_get(x))
+
+    return jax.tree_util.tree_map(fetch, tree)
 
 
 def configure_cpu_devices(count: int) -> None:
@@ -98,4 +135,9 @@ def replicate(tree: Any, mesh: Mesh | None) -> Any:
     """``tree`` replicated on every device of the mesh (identity without a mesh)."""
     if mesh is None:
         return tree
+    # Host values in JAX's own dtypes: across processes, device_put checks that every process
+    # passed the same value by comparing a gathered (float32) copy with the given (float64) one.
+    tree = jax.tree_util.tree_map(
+        lambda x: x if isinstance(x, jax.Array) else
+        np.asarray(x, jax.dtypes.canonicalize_dtype(np.asarray(x).dtype)), tree)
     return jax.device_put(tree, NamedSharding(mesh, PartitionSpec()))

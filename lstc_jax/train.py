@@ -9,6 +9,12 @@ continues a run exactly where it stopped: the result equals the uninterrupted ru
 the deterministic policy is evaluated on the env's test params and a table is printed and saved
 to ``OUT/eval.txt`` and ``OUT/eval.json``.
 
+Several processes (hosts) train one run together through ``jax.distributed``: start the same
+command on every host with ``--coordinator-address HOST:PORT --num-processes N --process-id I``
+(or the environment variables ``JAX_COORDINATOR_ADDRESS``, ``JAX_NUM_PROCESSES``,
+``JAX_PROCESS_ID``) and an ``--out`` folder every host can reach. The envs are split over every
+process's devices, each process steps its share, and only process 0 writes the run folder.
+
 Exit status: 0 done, 1 stopped on a non-finite value, 2 bad flag or configuration, 130 Ctrl-C.
 """
 from __future__ import annotations
@@ -17,6 +23,7 @@ import argparse
 import dataclasses
 import json
 import math
+import os
 import sys
 import time
 from pathlib import Path
@@ -29,7 +36,7 @@ from lstc_jax import config as cfg
 from lstc_jax import sharding
 from lstc_jax.env_factory import DEFAULT_TRAIN_MAPS, EnvSpec, make_env
 from lstc_jax.evaluation import format_table, group_statistics
-from lstc_jax.metrics_log import MetricsLog
+from lstc_jax.metrics_log import MetricsLog, NoLog
 from lstc_jax import agents
 from lstc_jax.agents import make_trainer
 from lstc_jax.trainer import LOSS_METRICS, OnPolicyTrainer, iteration_key, run_keys
@@ -160,7 +167,54 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--no-progress", dest="no_progress", action="store_true",
                         help="no progress bar")
     add_devices_flag(parser)
+    add_process_flags(parser)
     return parser
+
+
+def add_process_flags(parser: argparse.ArgumentParser) -> None:
+    group = parser.add_argument_group(
+        "several processes (jax.distributed)", "run options, not part of the configuration: a "
+        "run resumes on any process count")
+    group.add_argument("--coordinator-address", metavar="HOST:PORT",
+                       help="address of process 0, which coordinates (default: "
+                            "$JAX_COORDINATOR_ADDRESS)")
+    group.add_argument("--num-processes", type=_int_arg, metavar="N",
+                       help="processes in the run (default: $JAX_NUM_PROCESSES, else 1)")
+    group.add_argument("--process-id", type=_int_arg, metavar="I",
+                       help="this process's index, 0 to N-1 (default: $JAX_PROCESS_ID)")
+
+
+def process_settings(given: dict[str, Any]) -> tuple[str, int, int] | None:
+    """Pop the coordinator flags (falling back on ``sharding.PROCESS_ENV_VARS``); ``None`` for a
+    one-process run, else ``(address, num_processes, process_id)``, checked."""
+    address = given.pop("coordinator_address", None) or os.environ.get("JAX_COORDINATOR_ADDRESS")
+    count = given.pop("num_processes", None)
+    index = given.pop("process_id", None)
+    for name, value, var in (("--num-processes", count, "JAX_NUM_PROCESSES"),
+                             ("--process-id", index, "JAX_PROCESS_ID")):
+        if value is None and os.environ.get(var):
+            try:
+                value = int(os.environ[var])
+            except ValueError:
+                raise ValueError(f"{var} must be an integer, got {os.environ[var]!r}") from None
+        if name == "--num-processes":
+            count = value
+        else:
+            index = value
+    if count is None or count == 1:
+        return None
+    if count < 1:
+        raise ValueError(f"--num-processes must be at least 1, got {count}")
+    if not address:
+        raise ValueError("--coordinator-address (or JAX_COORDINATOR_ADDRESS) is required with "
+                         f"--num-processes {count}")
+    if index is None or not 0 <= index < count:
+        raise ValueError(f"--process-id must be in [0, {count - 1}] with --num-processes "
+                         f"{count}, got {index}")
+    if "out" not in given and "resume" not in given:
+        raise ValueError("--out is required with --num-processes (every process must name the "
+                         "same run folder)")
+    return address, count, index
 
 
 def add_devices_flag(parser: argparse.ArgumentParser,
@@ -353,7 +407,7 @@ def _evaluate(trainer: OnPolicyTrainer, spec: EnvSpec, plan: RunPlan, state, loo
     if run.eval_groups == 0:
         return None
     results = trainer.evaluate(
-        state.params, jax.random.fold_in(loop_key, EVAL_KEY_INDEX), spec.test_params,
+        jax.device_get(state.params), jax.random.fold_in(loop_key, EVAL_KEY_INDEX), spec.test_params,
         run.eval_groups * run.eval_episodes_per_group, run.eval_max_steps)
     stats = group_statistics(results, run.eval_groups)
     table = format_table(stats, run.eval_groups, run.eval_episodes_per_group,
@@ -373,9 +427,12 @@ def execute(plan: RunPlan, progress: bool = True) -> RunResult:
     from tqdm import tqdm
 
     trainer, spec = get_trainer(plan.static, plan.run.env, plan.run.train_maps, plan.devices)
-    plan.out.mkdir(parents=True, exist_ok=True)
-    if not plan.resume:
-        write_config(plan.out, plan)
+    writer = sharding.is_writer()
+    progress = progress and writer
+    if writer:
+        plan.out.mkdir(parents=True, exist_ok=True)
+        if not plan.resume:
+            write_config(plan.out, plan)
     init_key, loop_key = run_keys(plan.run.seed)
     state = trainer.init(init_key, plan.hparams)
     if plan.static.uses_short_term and trainer.reports_feasibility is False:
@@ -387,7 +444,8 @@ def execute(plan: RunPlan, progress: bool = True) -> RunResult:
     start = int(state.iteration)
     batch = plan.static.batch_size
     num_iterations = max(math.ceil(plan.run.total_steps / batch), start)
-    log = MetricsLog(plan.out, keep_through_iteration=start if plan.resume else None)
+    log = (MetricsLog(plan.out, keep_through_iteration=start if plan.resume else None)
+           if writer else NoLog())
     bar = tqdm(total=num_iterations * batch, initial=start * batch, unit="step", unit_scale=True,
                disable=not progress, dynamic_ncols=True)
     started = time.perf_counter()
@@ -428,8 +486,9 @@ def execute(plan: RunPlan, progress: bool = True) -> RunResult:
         ckpt.save_checkpoint(plan.out, state, _meta(plan, done))
         bar.close()
         log.close()
-        print(f"\ninterrupted after iteration {done}; checkpoint saved in {plan.out}; continue "
-              f"with: python -m lstc_jax.train --resume {plan.out}", file=sys.stderr)
+        if writer:
+            print(f"\ninterrupted after iteration {done}; checkpoint saved in {plan.out}; "
+                  f"continue with: python -m lstc_jax.train --resume {plan.out}", file=sys.stderr)
         return RunResult(130, state, None, plan.out)
     except NonFiniteError as error:
         bar.close()
@@ -440,7 +499,7 @@ def execute(plan: RunPlan, progress: bool = True) -> RunResult:
     log.close()
     if saved_iteration != int(state.iteration):
         ckpt.save_checkpoint(plan.out, state, _meta(plan, int(state.iteration)))
-    stats = _evaluate(trainer, spec, plan, state, loop_key)
+    stats = _evaluate(trainer, spec, plan, state, loop_key) if writer else None
     return RunResult(0, state, stats, plan.out)
 
 
@@ -448,12 +507,23 @@ def main(argv: Sequence[str] | None = None) -> int:
     given = vars(build_parser().parse_args(argv))
     progress = not given.pop("no_progress", False)
     try:
+        processes = process_settings(given)
         devices = setup_devices(given)
+        if processes is not None:
+            sharding.initialize_processes(*processes)
+            devices = jax.device_count()  # the mesh spans every process's devices
         plan = dataclasses.replace(plan_from_args(given), devices=devices)
         get_trainer(plan.static, plan.run.env, plan.run.train_maps, plan.devices)
     except ValueError as error:
         print(f"error: {error}", file=sys.stderr)
         return 2
+    if processes is not None:
+        from jax.experimental import multihost_utils
+
+        # Every process has checked the run folder before process 0 writes into it.
+        multihost_utils.sync_global_devices("lstc_jax.train: run planned")
+    if not sharding.is_writer():
+        return execute(plan, progress=False).status
     print(f"training {plan.static.algo} on {plan.run.env}: {plan.static.num_envs} envs x "
           f"{plan.static.rollout_length} steps per iteration, {plan.run.total_steps:g} steps; "
           f"writing to {plan.out}", file=sys.stderr)

@@ -5,6 +5,7 @@ skips until the simulator is importable).
 """
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -197,6 +198,61 @@ def test_ctrl_c_saves_a_checkpoint_that_resumes_exactly(tmp_path):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
 
 
+#: A child that runs ``lstc_jax.train`` and SIGKILLs itself at one chosen moment: ``row K``
+#: right after iteration K's metrics row, ``writing K`` halfway through writing the K-th
+#: checkpoint's temporary file, ``rotated K`` right after the K-th save moved the newest
+#: checkpoint aside and before it wrote the new one.
+KILL_CHILD = """
+import os, signal, sys, runpy
+from lstc_jax import checkpoint as ckpt, metrics_log
+moment, k = sys.argv[1], int(sys.argv[2])
+saves = [0]
+die = lambda: os.kill(os.getpid(), signal.SIGKILL)
+if moment == "row":
+    write = metrics_log.MetricsLog.write
+    def patched(self, row):
+        write(self, row)
+        if row["iteration"] == k:
+            die()
+    metrics_log.MetricsLog.write = patched
+else:
+    atomic = ckpt.atomic_write_bytes
+    def patched(path, data):
+        saves[0] += path.name == ckpt.CHECKPOINT_NAME
+        if path.name == ckpt.CHECKPOINT_NAME and saves[0] == k:
+            if moment == "rotated":
+                die()
+            tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+            tmp.write_bytes(data[: len(data) // 2])
+            die()
+        atomic(path, data)
+    ckpt.atomic_write_bytes = patched
+sys.argv = ["lstc_jax.train", *sys.argv[3:]]
+runpy.run_module("lstc_jax.train", run_name="__main__")
+"""
+
+
+def test_kill_9_never_leaves_a_checkpoint_that_fails_to_load(uninterrupted, tmp_path):
+    """SIGKILL at three chosen moments of an 8-iteration run that checkpoints every 2 (during a
+    checkpoint write among them): the run folder always holds a loadable checkpoint, and
+    ``--resume`` finishes the run with the uninterrupted run's numbers."""
+    moments = {("row", 3): 2, ("writing", 2): 2, ("rotated", 3): 4}  # -> iteration resumed from
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
+    children = {}
+    for (moment, k) in moments:
+        out = tmp_path / f"{moment}-{k}"
+        children[moment, k] = (out, subprocess.Popen(
+            [sys.executable, "-c", KILL_CHILD, moment, str(k), *SMALL, "--checkpoint-every", "2",
+             "--total-steps", str(8 * BATCH), "--out", str(out)],
+            cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True))
+    for (moment, k), (out, child) in children.items():
+        _, err = child.communicate(timeout=600)
+        assert child.returncode == -signal.SIGKILL, (moment, k, err[-2000:])
+        assert ckpt.read_payload(out, quiet=True)["meta"]["iteration"] == moments[moment, k]
+        assert main(["--resume", str(out), "--no-progress"]) == 0
+        same_rows(training_rows(out), training_rows(uninterrupted)[:8])
+
+
 def close_rows(a, b, rtol):
     assert len(a) == len(b)
     for x, y in zip(a, b):
@@ -219,6 +275,48 @@ def test_a_run_on_two_devices_equals_one_device_and_resumes_on_one(uninterrupted
     close_rows(training_rows(out), training_rows(uninterrupted)[:6], rtol=1e-4)
     assert main(["--resume", str(out), "--total-steps", str(12 * BATCH), "--no-progress"]) == 0
     close_rows(training_rows(out), training_rows(uninterrupted), rtol=1e-3)
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
+
+
+def test_two_processes_train_as_one_and_the_run_resumes_in_one(uninterrupted, tmp_path):
+    """Two processes on localhost joined by ``jax.distributed`` (gloo collectives on the CPU),
+    8 envs each, compute the one-process 16-env run's numbers; only process 0 writes; the
+    checkpoint continues in one process."""
+    out = tmp_path / "two-processes"
+    command = [sys.executable, "-m", "lstc_jax.train", *SMALL, "--total-steps", str(4 * BATCH),
+               "--out", str(out), "--coordinator-address", f"127.0.0.1:{_free_port()}",
+               "--num-processes", "2", "--process-id"]
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
+    processes = [subprocess.Popen(command + [str(i)], cwd=REPO, env=env, stdout=subprocess.PIPE,
+                                  stderr=subprocess.PIPE, text=True) for i in range(2)]
+    outputs = [p.communicate(timeout=600) for p in processes]
+    for process, (_, err) in zip(processes, outputs):
+        assert process.returncode == 0, err[-2000:]
+    assert "Evaluation of lstc" in outputs[0][0] and "Evaluation" not in outputs[1][0]
+    assert sorted(p.name for p in out.iterdir()) == [
+        "checkpoint.msgpack", "config.json", "eval.json", "eval.txt", "metrics.csv",
+        "metrics.jsonl"]
+    close_rows(training_rows(out), training_rows(uninterrupted)[:4], rtol=1e-4)
+    assert main(["--resume", str(out), "--total-steps", str(6 * BATCH), "--no-progress"]) == 0
+    close_rows(training_rows(out), training_rows(uninterrupted)[:6], rtol=1e-3)
+
+
+def test_process_flags_are_checked_before_compiling(capsys):
+    for flags, message in (
+            (["--num-processes", "2", "--process-id", "0", "--out", "x"], "--coordinator-address"),
+            (["--num-processes", "2", "--coordinator-address", "127.0.0.1:1", "--process-id", "2",
+              "--out", "x"], r"--process-id must be in \[0, 1\]"),
+            (["--num-processes", "2", "--coordinator-address", "127.0.0.1:1", "--process-id", "1"],
+             "--out is required")):
+        assert main(SMALL + flags) == 2
+        assert re.search(message, capsys.readouterr().err), flags
 
 
 def test_devices_must_split_the_envs_evenly():

@@ -87,6 +87,32 @@ def test_a_truncated_checkpoint_is_refused_naming_the_file(tmp_path, cut):
         ckpt.load_checkpoint(tmp_path, small)
 
 
+def test_a_damaged_newest_checkpoint_falls_back_to_the_previous_one(tmp_path, capsys):
+    first = {"w": jnp.full((3,), 1.0), "key": jax.random.key(1)}
+    second = {"w": jnp.full((3,), 2.0), "key": jax.random.key(2)}
+    ckpt.save_checkpoint(tmp_path, first, {"iteration": 1})
+    path = ckpt.save_checkpoint(tmp_path, second, {"iteration": 2})
+    previous = tmp_path / ckpt.PREVIOUS_NAME
+    assert previous.is_file()
+    restored, meta = ckpt.load_checkpoint(tmp_path, first)
+    assert meta["iteration"] == 2 and float(restored["w"][0]) == 2.0
+    path.write_bytes(path.read_bytes()[:10])
+    assert ckpt.read_payload(tmp_path)["meta"]["iteration"] == 1
+    warning = capsys.readouterr().err
+    assert "checkpoint.msgpack is unreadable" in warning and ckpt.PREVIOUS_NAME in warning
+    restored, meta = ckpt.load_checkpoint(tmp_path, first)
+    assert meta["iteration"] == 1 and float(restored["w"][0]) == 1.0
+    assert jnp.array_equal(jax.random.key_data(restored["key"]),
+                           jax.random.key_data(first["key"]))
+    # Crash right after the rotation: only the previous file is there.
+    path.unlink()
+    assert ckpt.has_checkpoint(tmp_path) and ckpt.load_checkpoint(tmp_path, first)[1] == meta
+    previous.write_bytes(b"\x00")
+    with pytest.raises(ValueError, match=r"checkpoint\.msgpack is missing.*"
+                                         r"checkpoint\.previous\.msgpack is not a checkpoint"):
+        ckpt.load_checkpoint(tmp_path, first)
+
+
 @pytest.mark.parametrize("text", ["{\n  ", "[1, 2]", "\xff\xfe"])
 def test_a_corrupt_config_json_is_refused_naming_the_file(tmp_path, text):
     from lstc_jax.train import CONFIG_NAME, read_config, stored_env_config
