@@ -125,7 +125,10 @@ def test_box_circle_overlap_near_a_corner():
 
 
 def shapely_ray_distance(shape, ox, oy, angle_rad) -> float:
-    """Distance from the origin to the nearest point of ``shape`` on the ray, inf on a miss."""
+    """Distance from the origin to the nearest point of ``shape`` on the ray, inf on a miss or
+    when ``shape`` contains the origin (a body the ray starts in is not seen, as in Bullet)."""
+    if shape.contains(Point(ox, oy)):
+        return math.inf
     ray = LineString([(ox, oy), (ox + RAY_LENGTH * math.cos(angle_rad),
                                  oy + RAY_LENGTH * math.sin(angle_rad))])
     hit = ray.intersection(shape)
@@ -133,7 +136,10 @@ def shapely_ray_distance(shape, ox, oy, angle_rad) -> float:
 
 
 def assert_bracketed(value, grown, shrunk, tol=1e-3):
-    """``value`` lies between the distances to a grown and a shrunk copy of the shape."""
+    """``value`` lies between the distances to a grown and a shrunk copy of the shape. Only the
+    grown copy containing the origin puts it within MARGIN of the boundary: either answer."""
+    if math.isinf(grown) and not math.isinf(shrunk):
+        return
     assert grown - tol <= value <= shrunk + tol or (math.isinf(value) and math.isinf(shrunk)), (
         value, grown, shrunk)
 
@@ -173,15 +179,21 @@ def test_ray_distances_on_hand_made_cases():
     assert float(geometry.ray_box_distance(origin, east, *box_args)) == pytest.approx(9.0)
     assert math.isinf(float(geometry.ray_box_distance(origin, west, *box_args)))
     assert math.isinf(float(geometry.ray_box_distance(origin, north, *box_args)))
-    # Starting inside reads 0.
-    assert float(geometry.ray_box_distance(jnp.array([10.5, 1.0]), west, *box_args)) == 0.0
+    # Starting inside misses the box, whatever the direction; on its boundary reads 0.
+    for direction in (east, north, west):
+        assert math.isinf(float(geometry.ray_box_distance(jnp.array([10.5, 1.0]), direction,
+                                                          *box_args)))
+    assert float(geometry.ray_box_distance(jnp.array([9.0, 0.0]), east, *box_args)) == 0.0
     # An axis-parallel ray inside the slab (a direction component of exactly 0).
     assert float(geometry.ray_box_distance(jnp.array([0.0, 1.5]), east, *box_args)) == (
         pytest.approx(9.0))
     circle = (jnp.array([5.0, 0.0]), 1.0)
     assert float(geometry.ray_circle_distance(origin, east, *circle)) == pytest.approx(4.0)
     assert math.isinf(float(geometry.ray_circle_distance(origin, west, *circle)))
-    assert float(geometry.ray_circle_distance(jnp.array([5.5, 0.0]), west, *circle)) == 0.0
+    for direction in (east, north, west):
+        assert math.isinf(float(geometry.ray_circle_distance(jnp.array([5.5, 0.0]), direction,
+                                                             *circle)))
+    assert float(geometry.ray_circle_distance(jnp.array([4.0, 0.0]), east, *circle)) == 0.0
     # A chord: the ray at y = 0.6 enters at x = 5 - sqrt(1 - 0.36) = 4.2.
     assert float(geometry.ray_circle_distance(jnp.array([0.0, 0.6]), east, *circle)) == (
         pytest.approx(4.2, abs=1e-5))

@@ -15,7 +15,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
@@ -69,8 +69,7 @@ def reference_scan(origin, heading, boxes, circles, num_rays=NUM_RAYS, max_range
         inside = all(
             _cross(qx - px, qy - py, ox - px, oy - py) >= 0.0
             for (px, py), (qx, qy) in zip(corners, corners[1:] + corners[:1]))
-        if inside:
-            nearest[:] = 0.0
+        if inside:  # a body the rays start in is not seen (Bullet's ray test)
             continue
         for (px, py), (qx, qy) in zip(corners, corners[1:] + corners[:1]):
             ex, ey = qx - px, qy - py
@@ -85,8 +84,7 @@ def reference_scan(origin, heading, boxes, circles, num_rays=NUM_RAYS, max_range
     for x, y, radius in circles:
         radius = radius + grow
         wx, wy = x - ox, y - oy
-        if wx * wx + wy * wy <= radius * radius:
-            nearest[:] = 0.0
+        if wx * wx + wy * wy < radius * radius:
             continue
         ahead = wx * dx + wy * dy           # centre coordinate along the ray
         aside = _cross(dx, dy, wx, wy)      # and across it
@@ -122,13 +120,31 @@ def scenes(draw):
                  if isinstance(v, np.ndarray) else np.float32(v) for v in values)
 
 
-def reference_for(scene, grow=0.0, **kwargs):
+def _scene_objects(scene):
     (origin, heading, box_center, box_heading, box_length, box_width, box_valid, circle_center,
      circle_radius, circle_valid) = (np.asarray(v, np.float64) if np.asarray(v).dtype != bool
                                      else np.asarray(v) for v in scene)
     boxes = np.column_stack([box_center, box_heading, box_length, box_width])[box_valid]
     circles = np.column_stack([circle_center, circle_radius])[circle_valid]
-    return reference_scan(origin, float(heading), boxes, circles, grow=grow, **kwargs)
+    return origin, float(heading), boxes, circles
+
+
+def reference_for(scene, grow=0.0, **kwargs):
+    origin, heading, boxes, circles = _scene_objects(scene)
+    return reference_scan(origin, heading, boxes, circles, grow=grow, **kwargs)
+
+
+def origin_near_a_boundary(scene) -> bool:
+    """Whether the origin lies inside an object grown by MARGIN but outside it shrunk by MARGIN:
+    there float32 may or may not count the object as around the origin (and so unseen)."""
+    origin, _, boxes, circles = _scene_objects(scene)
+    ox, oy = origin
+    for x, y, h, length, width in boxes:
+        along = abs((ox - x) * math.cos(h) + (oy - y) * math.sin(h)) - 0.5 * length
+        across = abs(-(ox - x) * math.sin(h) + (oy - y) * math.cos(h)) - 0.5 * width
+        if -MARGIN < max(along, across) < MARGIN:
+            return True
+    return any(abs(math.hypot(ox - x, oy - y) - r) < MARGIN for x, y, r in circles)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -137,6 +153,7 @@ def reference_for(scene, grow=0.0, **kwargs):
 @settings_fast
 @given(scenes())
 def test_lidar_matches_independent_caster(scene):
+    assume(not origin_near_a_boundary(scene))
     readings = np.asarray(scan_jit(*scene))
     grown = reference_for(scene, grow=MARGIN)
     shrunk = reference_for(scene, grow=-MARGIN)
@@ -148,6 +165,7 @@ def test_lidar_matches_independent_caster(scene):
 @settings_fast
 @given(scenes())
 def test_readings_lie_in_unit_interval_and_misses_read_exactly_one(scene):
+    assume(not origin_near_a_boundary(scene))
     readings = np.asarray(scan_jit(*scene))
     assert np.all((readings >= 0.0) & (readings <= 1.0))
     clear = reference_for(scene, grow=MARGIN) >= 1.0  # no object within range, even grown
@@ -157,6 +175,7 @@ def test_readings_lie_in_unit_interval_and_misses_read_exactly_one(scene):
 @settings(max_examples=15, deadline=None)
 @given(scenes())
 def test_jitted_equals_eager(scene):
+    assume(not origin_near_a_boundary(scene))
     eager = np.asarray(lidar_scan(*scene, num_rays=NUM_RAYS, max_range=MAX_RANGE))
     jitted = np.asarray(scan_jit(*scene))
     # Compiled and eager code may round differently (fused multiply-adds), which can flip a ray
@@ -185,6 +204,7 @@ def test_vmapped_batch_equals_per_scene_calls(scene_list):
 @settings(max_examples=20, deadline=None)
 @given(scenes(), st.floats(5.0, 80.0))
 def test_max_range_may_be_traced(scene, max_range):
+    assume(not origin_near_a_boundary(scene))
     readings = np.asarray(scan_traced_range_jit(*scene, num_rays=NUM_RAYS,
                                                 max_range=np.float32(max_range)))
     grown = reference_for(scene, grow=MARGIN, max_range=max_range)
@@ -230,14 +250,20 @@ def test_ray_directions_table():
                                atol=1e-6)
 
 
-def test_nearest_object_wins_and_origin_inside_reads_zero():
+def test_nearest_object_wins_and_an_object_around_the_origin_is_not_seen():
     # A cone 10 m ahead in front of a car 30 m ahead: ray 0 sees the cone.
     scene = single_object_scene(box=(30.0, 0.0, 0.0, 4.0, 2.0), circle=(10.0, 0.0, 0.2))
     assert float(scan_jit(*scene)[0]) == pytest.approx(9.8 / MAX_RANGE, abs=1e-6)
-    inside_box = single_object_scene(box=(0.5, 0.2, 1.0, 4.0, 2.0))
-    assert np.all(np.asarray(scan_jit(*inside_box)) == 0.0)
-    inside_circle = single_object_scene(circle=(0.1, 0.0, 0.5))
-    assert np.all(np.asarray(scan_jit(*inside_circle)) == 0.0)
+    # MetaDrive 0.4.3, recorded: with the ego's centre over a warning triangle (radius 0.5, 0.3 m
+    # off) or inside a barrier, every ray reads 1.0 for it; a cone 10 m ahead is still seen.
+    inside_box = single_object_scene(box=(0.0, 0.0, 0.0, 0.3, 2.0), circle=(10.0, 0.0, 0.2))
+    readings = np.asarray(scan_jit(*inside_box))
+    assert readings[0] == pytest.approx(9.8 / MAX_RANGE, abs=1e-6) and np.all(readings[1:] == 1.0)
+    inside_circle = single_object_scene(circle=(0.3, 0.0, 0.5))
+    assert np.all(np.asarray(scan_jit(*inside_circle)) == 1.0)
+    # Just outside the triangle (0.6 m off), the rays towards it read 0.1-0.25 m, as recorded.
+    near = np.asarray(scan_jit(*single_object_scene(circle=(0.6, 0.0, 0.5)))) * MAX_RANGE
+    assert near[0] == pytest.approx(0.1, abs=1e-5) and np.all(near[5:26] == MAX_RANGE)
 
 
 def test_objects_out_of_range_read_one():

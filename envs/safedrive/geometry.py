@@ -8,9 +8,11 @@ measured counter-clockwise from the world +x axis.
 An oriented box is given by its centre, its heading (the direction of its ``length`` side) and
 its ``length`` (along the heading) and ``width`` (across it). A circle is a centre and a radius.
 
-Ray distances are ``inf`` when the ray misses. A ray that starts inside (or on the boundary of)
-an object has distance 0: the lidar then reads 0, which is what a sensor buried in an obstacle
-should report, and it avoids a special "exit point" case.
+Ray distances are ``inf`` when the ray misses. A ray that starts strictly inside an object misses
+it too, as MetaDrive's lidar does: Bullet's ray test ignores a body that contains the ray's start
+(an ego whose centre sits over a warning triangle, a cone or a barrier reads 1.0 on every ray for
+it, recorded in MetaDrive 0.4.3, and still sees everything else). A ray that starts on the
+boundary has distance 0.
 """
 from __future__ import annotations
 
@@ -157,8 +159,8 @@ def ray_aabb_distance(center_x: jax.Array, center_y: jax.Array, dir_x: jax.Array
         metres.
 
     Returns:
-      (...) distance in metres to the first point of the box on the ray, 0 if the origin is
-      inside the box, ``inf`` if the ray misses.
+      (...) distance in metres to the first point of the box on the ray (0 with the origin on
+      its boundary), ``inf`` if the ray misses or starts inside the box.
     """
     inv_x = 1.0 / dir_x
     inv_y = 1.0 / dir_y
@@ -168,8 +170,8 @@ def ray_aabb_distance(center_x: jax.Array, center_y: jax.Array, dir_x: jax.Array
     ty_b = (center_y + half_width) * inv_y
     t_enter = jnp.maximum(jnp.minimum(tx_a, tx_b), jnp.minimum(ty_a, ty_b))
     t_exit = jnp.minimum(jnp.maximum(tx_a, tx_b), jnp.maximum(ty_a, ty_b))
-    hit = (t_enter <= t_exit) & (t_exit >= 0.0)
-    return jnp.where(hit, jnp.maximum(t_enter, 0.0), jnp.inf)
+    hit = (t_enter <= t_exit) & (t_enter >= 0.0)  # t_enter < 0 <= t_exit: starts inside
+    return jnp.where(hit, t_enter, jnp.inf)
 
 
 def ray_box_distance(origin: jax.Array, direction: jax.Array, center: jax.Array,
@@ -184,7 +186,7 @@ def ray_box_distance(origin: jax.Array, direction: jax.Array, center: jax.Array,
       length, width: (...) box size, metres.
 
     Returns:
-      (...) metres to the first hit, 0 if ``origin`` is inside the box, ``inf`` on a miss.
+      (...) metres to the first hit, ``inf`` on a miss or when ``origin`` is inside the box.
     """
     local_center = world_to_local(center, origin, heading)
     cos_h, sin_h = jnp.cos(heading), jnp.sin(heading)
@@ -201,7 +203,7 @@ def ray_circle_distance_from_offset(along: jax.Array, clearance: jax.Array) -> j
     relative to the ray origin and ``d`` the unit direction, points ``t * d`` on the circle solve
     ``t^2 - 2 t (p.d) + |p|^2 - r^2 = 0``; the nearer root is ``p.d - sqrt((p.d)^2 - c)`` with
     ``c = |p|^2 - r^2``. When ``c > 0`` (origin outside) both roots share the sign of ``p.d``, so
-    the circle is ahead only if ``p.d >= 0``; when ``c <= 0`` the origin is inside: distance 0.
+    the circle is ahead only if ``p.d >= 0``; when ``c < 0`` the origin is inside: a miss.
 
     Args:
       along: (...) ``p.d``, metres: how far along the ray the centre projects.
@@ -209,10 +211,10 @@ def ray_circle_distance_from_offset(along: jax.Array, clearance: jax.Array) -> j
         (used to mask padding slots).
 
     Returns:
-      (...) metres to the first hit, 0 if the origin is inside the circle, ``inf`` on a miss.
+      (...) metres to the first hit, ``inf`` on a miss or when the origin is inside the circle.
     """
     discriminant = along * along - clearance
-    hit = (discriminant >= 0.0) & ((along >= 0.0) | (clearance <= 0.0))
+    hit = (discriminant >= 0.0) & (along >= 0.0) & (clearance >= 0.0)
     nearest = along - jnp.sqrt(jnp.maximum(discriminant, 0.0))
     return jnp.where(hit, jnp.maximum(nearest, 0.0), jnp.inf)
 
@@ -228,7 +230,7 @@ def ray_circle_distance(origin: jax.Array, direction: jax.Array, circle_center: 
       radius: (...) metres.
 
     Returns:
-      (...) metres to the first hit, 0 if ``origin`` is inside the circle, ``inf`` on a miss.
+      (...) metres to the first hit, ``inf`` on a miss or when ``origin`` is inside the circle.
     """
     offset = circle_center - origin
     along = offset[..., 0] * direction[..., 0] + offset[..., 1] * direction[..., 1]

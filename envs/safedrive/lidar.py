@@ -68,7 +68,8 @@ def lidar_scan(origin: jax.Array, heading: jax.Array,
     Returns:
       (num_rays,) float32 in [0, 1]: ray i (at ``heading + 2*pi*i/num_rays``, counter-clockwise)
       reads the distance to the nearest object it hits divided by ``max_range``, exactly 1.0
-      when it hits nothing within ``max_range``, and 0.0 when ``origin`` lies inside an object.
+      when it hits nothing within ``max_range``; an object that contains ``origin`` is not seen
+      (MetaDrive's lidar ignores a body its rays start in).
     """
     dtype = jnp.result_type(box_center.dtype, circle_center.dtype, jnp.float32)
     cos_table, sin_table = _direction_table(num_rays)
