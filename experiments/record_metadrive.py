@@ -13,6 +13,7 @@ MetaDrive downloads its assets on first use, which fails offline. Physics-only u
 
     /path/to/md-venv/bin/python experiments/record_metadrive.py            # record, print summary
     python experiments/record_metadrive.py --summary                      # summary of the saved file
+    /path/to/md-venv/bin/python experiments/record_metadrive.py --lidar-probes   # lidar_probes.npz
 
 ``--summary`` only reads the saved file (numpy alone; MetaDrive is not imported).
 
@@ -346,13 +347,76 @@ def summary(d) -> str:
     return "\n".join(lines)
 
 
+#: Lidar probes: (kind, dx, dy) of one object relative to the ego's centre (ego heading 0, at
+#: rest), metres; a cone 10 m ahead is placed beside it to show whether the rest stays visible.
+LIDAR_PROBES = tuple(
+    [("cone", dx, dy) for dx, dy in ((0.0, 0.0), (0.3, 0.0), (0.6, 0.0), (1.5, 0.0), (0.0, 0.6))]
+    + [("triangle", dx, dy) for dx, dy in ((0.0, 0.0), (0.3, 0.0), (0.6, 0.0), (1.5, 0.0),
+                                           (0.0, 0.6))]
+    + [("barrier", dx, dy) for dx, dy in ((0.0, 0.0), (0.1, 0.5), (0.45, 0.0), (5.0, 0.0),
+                                          (-0.25, -0.8))])
+PROBE_CONE_AHEAD = 10.0
+
+
+def record_lidar_probes(out_path: Path) -> dict:
+    """Lidar readings with the ego beside or around one static object (``LIDAR_PROBES``): how
+    MetaDrive's lidar treats an object that contains the ray origin. Saved keys (P probes):
+    ``kind`` (P,) str; ``ego_xy`` (P, 2), ``ego_heading`` (P,); ``obj_xy`` (P, 2) and
+    ``obj_heading`` (P,); ``cone_xy`` (P, 2), the cone 10 m ahead; ``lidar`` (P, 30) the
+    normalised readings (``obs[19:49]``) after one step with action 0; ``crash_object`` (P,)."""
+    from metadrive.component.static_object.traffic_object import (TrafficBarrier, TrafficCone,
+                                                                  TrafficWarning)
+
+    classes = {"cone": TrafficCone, "triangle": TrafficWarning, "barrier": TrafficBarrier}
+    env = make_env()
+    rows = []
+    try:
+        for kind, dx, dy in LIDAR_PROBES:
+            env.reset(seed=0)
+            ego = env.agent
+            y = lane_y(env, OBJECT_LANE)
+            ego.reset(position=(OBJECT_X, y), heading=0.0)
+            static = env.engine.global_config["static_traffic_object"]
+            spawn = env.engine.traffic_manager.spawn_object
+            obj = spawn(classes[kind], position=(OBJECT_X + dx, y + dy), heading_theta=0.0,
+                        static=static)
+            cone = spawn(TrafficCone, position=(OBJECT_X + PROBE_CONE_AHEAD, y), heading_theta=0.0,
+                         static=static)
+            obs, _, _, _, info = env.step([0.0, 0.0])
+            rows.append(dict(kind=kind, ego_xy=np.asarray(ego.position, float),
+                             ego_heading=float(ego.heading_theta),
+                             obj_xy=np.asarray(obj.position, float),
+                             obj_heading=float(obj.heading_theta),
+                             cone_xy=np.asarray(cone.position, float),
+                             lidar=np.asarray(obs[19:49], np.float32),
+                             crash_object=bool(info["crash_object"])))
+    finally:
+        env.close()
+    data = {key: np.stack([np.asarray(r[key]) for r in rows]) for key in rows[0]}
+    out_path.parent.mkdir(parents=True, exist_ok=True)
+    np.savez_compressed(out_path, **data)
+    return data
+
+
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--out", type=Path, default=DEFAULT_OUT,
                         help="npz to write (or to read with --summary); default %(default)s")
     parser.add_argument("--summary", action="store_true",
                         help="only print the analysis of an existing --out file (no MetaDrive)")
+    parser.add_argument("--lidar-probes", action="store_true",
+                        help="record the lidar probes instead (default out: lidar_probes.npz)")
     args = parser.parse_args(argv)
+    if args.lidar_probes:
+        out = args.out if args.out != DEFAULT_OUT else DEFAULT_OUT.with_name("lidar_probes.npz")
+        data = record_lidar_probes(out)
+        for i, kind in enumerate(data["kind"]):
+            rel = data["obj_xy"][i] - data["ego_xy"][i]
+            hits = {j: round(float(v) * 50, 2) for j, v in enumerate(data["lidar"][i]) if v < 0.999}
+            print(f"{kind:8s} at ({rel[0]:+.2f}, {rel[1]:+.2f}) m, contact "
+                  f"{bool(data['crash_object'][i])}: rays hit (m) {hits}")
+        print(f"wrote {out}")
+        return
     if args.summary:
         with np.load(args.out) as f:
             data = {k: f[k] for k in f.files}

@@ -302,14 +302,14 @@ def test_zero_slots_of_a_kind():
 
 CONE_RADIUS = 0.2
 WARNING_TRIANGLE_RADIUS = 0.5
-BARRIER_LENGTH, BARRIER_WIDTH = 0.6, 2.0  # along / across its heading (it spans the lane)
+BARRIER_LENGTH, BARRIER_WIDTH = 0.3, 2.0  # along / across its heading (it spans the lane)
 
 
 def metadrive_objects_to_slots(objects: np.ndarray) -> tuple:
     """Turn the recorded object rows into lidar slots (both kinds share the row index).
 
     Kinds: 1 vehicle, a ``length`` x ``width`` box; 2 cone and 3 warning triangle, circles of
-    radius 0.2 and 0.5 m; 4 barrier, a box 0.6 m along its heading by 2.0 m across; 5 other,
+    radius 0.2 and 0.5 m; 4 barrier, a box 0.3 m along its heading by 2.0 m across; 5 other,
     taken from its own fields: a box when it has a length and a width, otherwise a circle when it
     has a radius, otherwise ignored. Kind 0 rows are padding.
 
@@ -366,3 +366,38 @@ def test_agrees_with_metadrive_lidar(metadrive_scenes):
     assert agreement(np.ones_like(md_lidar), md_lidar) < 0.95
     clockwise = readings[:, (-np.arange(num_rays)) % num_rays]
     assert agreement(clockwise, md_lidar) < 0.95
+
+
+def test_agrees_with_metadrive_lidar_probes(metadrive_data):
+    """MetaDrive's lidar beside and around one cone, triangle or barrier (recorded probes): an
+    object around the ego centre is not seen, the cone 10 m ahead still is, and every other
+    ray agrees: hit or miss on all but the 1% that graze an edge (3 of 450: MetaDrive's
+    triangle is a few cm narrower), the distance to 8 cm where both hit."""
+    path = metadrive_data / "lidar_probes.npz"
+    assert path.is_file(), f"{path} is missing (it is part of the repository)"
+    with np.load(path) as data:
+        probes = {key: data[key] for key in data.files}
+    sizes = {"cone": (2, CONE_RADIUS), "triangle": (3, WARNING_TRIANGLE_RADIUS), "barrier": (4, 0.0)}
+    num = len(probes["kind"])
+    objects = np.zeros((num, 2, 7))
+    for i, kind in enumerate(probes["kind"]):
+        code, radius = sizes[str(kind)]
+        objects[i, 0] = [code, *probes["obj_xy"][i], probes["obj_heading"][i], 0.0, 0.0, radius]
+        objects[i, 1] = [2, *probes["cone_xy"][i], 0.0, 0.0, 0.0, CONE_RADIUS]
+    slots = metadrive_objects_to_slots(objects)
+    scan = jax.jit(jax.vmap(functools.partial(lidar_scan, num_rays=30, max_range=MAX_RANGE)))
+    readings = np.asarray(scan(np.float32(probes["ego_xy"]), np.float32(probes["ego_heading"]),
+                               *slots))
+    recorded = probes["lidar"]
+    both_hit = (readings < 1.0) & (recorded < 1.0)
+    assert np.mean((readings < 1.0) == (recorded < 1.0)) >= 0.99
+    np.testing.assert_allclose(readings[both_hit] * MAX_RANGE, recorded[both_hit] * MAX_RANGE,
+                               atol=0.08)
+    # Probes with the ego centre inside the object (all heading 0): only the cone ahead is seen.
+    dx, dy = np.abs(probes["ego_xy"] - probes["obj_xy"]).T
+    radius = np.array([sizes[str(k)][1] for k in probes["kind"]])
+    around = np.where(probes["kind"] == "barrier",
+                      (dx < 0.5 * BARRIER_LENGTH) & (dy < 0.5 * BARRIER_WIDTH),
+                      np.hypot(dx, dy) < radius)
+    assert around.sum() == 5
+    assert np.all(readings[around, 1:] == 1.0) and np.all(recorded[around, 1:] == 1.0)

@@ -290,10 +290,9 @@ def test_static_objects_have_metadrive_sizes():
     o = states.objects
     barrier = o.box_valid & ~o.box_is_vehicle
     assert barrier.any()
-    # The footprint in MetaDrive's recorded lidar scenes (tests/data/metadrive/README.md): 0.6 m
-    # along the lane, 2.0 m across it (the class constants' 2.0 x 0.3 m does not match the
-    # recorded readings as well: tests/test_lidar.py).
-    np.testing.assert_allclose(o.box_length[barrier], 0.6, atol=1e-6)
+    # MetaDrive's TrafficBarrier body: 0.3 m along the lane, 2.0 m across it (recorded lidar
+    # probes and scenes, tests/test_lidar.py).
+    np.testing.assert_allclose(o.box_length[barrier], 0.3, atol=1e-6)
     np.testing.assert_allclose(o.box_width[barrier], 2.0, atol=1e-6)
     road = states.road
     for i, b in zip(*np.nonzero(barrier)):

@@ -10,9 +10,9 @@ lane's outer edge (MetaDrive draws the taper when ``rand() > PROHIBIT_SCENE_PROB
 0.67 is the probability of the other two). Otherwise either a broken-down car (random type, static) with a warning
 triangle 10 m behind it, or a barrier, each equally likely, at a lane centre: the rightmost lane
 with probability 1/2, else one of the others; on a random one of the block's accident roads, in
-that road's second half. The barrier is 0.6 m along the lane and 2.0 m across it, the footprint
-MetaDrive's recorded lidar scenes show (``tests/data/metadrive/metadrive_lidar_scenes.npz``;
-MetaDrive's class constants say 2.0 x 0.3).
+that road's second half. The barrier is 0.3 m along the lane and 2.0 m across it, MetaDrive's
+``TrafficBarrier`` body (recorded: ``tests/data/metadrive/lidar_probes.npz``, and the barrier
+rays of ``metadrive_lidar_scenes.npz`` to a median 1.5e-5 m).
 
 Traffic (``TrafficManager``, Trigger mode): every spawn road of a block after the first
 (``RoadMap.spawnable``) has slots every 10 m on its lanes, except a lane holding its block's
@@ -46,7 +46,7 @@ CONE_LATERALS = np.array([0.0, 1.0, 2.0, 3.0, 3.0, 3.0, 3.0, 3.0, 3.0, 2.0, 1.0,
 CONE_RADIUS = 0.2
 TRIANGLE_RADIUS = 0.5
 TRIANGLE_BEHIND = 10.0
-BARRIER_LENGTH = 0.6
+BARRIER_LENGTH = 0.3
 BARRIER_WIDTH = 2.0
 SPAWN_GAP = 10.0
 CAR_REACH = 0.5 * math.hypot(5.74, 2.3)  # half-diagonal of the largest traffic car (XL)
