@@ -184,29 +184,29 @@ def add_process_flags(parser: argparse.ArgumentParser) -> None:
                        help="this process's index, 0 to N-1 (default: $JAX_PROCESS_ID)")
 
 
+def _env_int(value: int | None, var: str) -> int | None:
+    """``value``, else the integer in environment variable ``var`` (None when unset)."""
+    if value is not None or not os.environ.get(var):
+        return value
+    try:
+        return int(os.environ[var])
+    except ValueError:
+        raise ValueError(f"{var} must be an integer, got {os.environ[var]!r}") from None
+
+
 def process_settings(given: dict[str, Any]) -> tuple[str, int, int] | None:
     """Pop the coordinator flags (falling back on ``sharding.PROCESS_ENV_VARS``); ``None`` for a
     one-process run, else ``(address, num_processes, process_id)``, checked."""
-    address = given.pop("coordinator_address", None) or os.environ.get("JAX_COORDINATOR_ADDRESS")
-    count = given.pop("num_processes", None)
-    index = given.pop("process_id", None)
-    for name, value, var in (("--num-processes", count, "JAX_NUM_PROCESSES"),
-                             ("--process-id", index, "JAX_PROCESS_ID")):
-        if value is None and os.environ.get(var):
-            try:
-                value = int(os.environ[var])
-            except ValueError:
-                raise ValueError(f"{var} must be an integer, got {os.environ[var]!r}") from None
-        if name == "--num-processes":
-            count = value
-        else:
-            index = value
+    address_var, count_var, index_var = sharding.PROCESS_ENV_VARS
+    address = given.pop("coordinator_address", None) or os.environ.get(address_var)
+    count = _env_int(given.pop("num_processes", None), count_var)
+    index = _env_int(given.pop("process_id", None), index_var)
     if count is None or count == 1:
         return None
     if count < 1:
         raise ValueError(f"--num-processes must be at least 1, got {count}")
     if not address:
-        raise ValueError("--coordinator-address (or JAX_COORDINATOR_ADDRESS) is required with "
+        raise ValueError(f"--coordinator-address (or {address_var}) is required with "
                          f"--num-processes {count}")
     if index is None or not 0 <= index < count:
         raise ValueError(f"--process-id must be in [0, {count - 1}] with --num-processes "

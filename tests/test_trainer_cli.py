@@ -319,6 +319,22 @@ def test_process_flags_are_checked_before_compiling(capsys):
         assert re.search(message, capsys.readouterr().err), flags
 
 
+def test_process_settings_fall_back_on_jax_environment_variables(monkeypatch):
+    from lstc_jax.train import process_settings
+
+    assert process_settings({}) is None
+    monkeypatch.setenv("JAX_NUM_PROCESSES", "2")
+    monkeypatch.setenv("JAX_PROCESS_ID", "1")
+    with pytest.raises(ValueError, match="JAX_COORDINATOR_ADDRESS"):
+        process_settings({"out": "x"})
+    monkeypatch.setenv("JAX_COORDINATOR_ADDRESS", "hostA:12355")
+    assert process_settings({"out": "x"}) == ("hostA:12355", 2, 1)
+    assert process_settings({"out": "x", "process_id": 0}) == ("hostA:12355", 2, 0)
+    monkeypatch.setenv("JAX_PROCESS_ID", "one")
+    with pytest.raises(ValueError, match="JAX_PROCESS_ID must be an integer"):
+        process_settings({"out": "x"})
+
+
 def test_devices_must_split_the_envs_evenly():
     result = subprocess.run(
         [sys.executable, "-m", "lstc_jax.train", *SMALL, "--devices", "3", "--out", "unused"],
