@@ -1,5 +1,6 @@
 """``lstc_jax.sweep``: one jit(vmap) over seeds x values; a member equals the single run."""
 import csv
+import json
 import os
 import subprocess
 import sys
@@ -29,7 +30,9 @@ def test_members_are_the_product_of_seeds_and_values():
     ]
 
 
-MEMBERS = {"cost_limit": [0.5, 2.0], "learning_rate": [1e-3]}
+#: Four members, so that they split over 1, 2 or 4 devices.
+MEMBERS = {"cost_limit": [0.5, 2.0], "learning_rate": [1e-3, 3e-4]}
+MEMBER_FILES = [f"member_{i:03d}.jsonl" for i in range(4)]
 
 
 @pytest.fixture(scope="module")
@@ -41,8 +44,8 @@ def one_device_sweep(tmp_path_factory):
 
 def test_a_member_equals_the_single_run_with_its_seed_and_values(one_device_sweep):
     tmp_path, summary = one_device_sweep
-    assert [row["member"] for row in summary] == [0, 1]
-    for name in ("member_000.csv", "member_001.jsonl", "summary.csv", "summary.txt", "sweep.json"):
+    assert [row["member"] for row in summary] == [0, 1, 2, 3]
+    for name in ("member_000.csv", "member_002.jsonl", "summary.csv", "summary.txt", "sweep.json"):
         assert (tmp_path / name).is_file()
     with open(tmp_path / "summary.csv") as handle:
         rows = list(csv.DictReader(handle))
@@ -55,8 +58,8 @@ def test_a_member_equals_the_single_run_with_its_seed_and_values(one_device_swee
     for i in range(4):
         state, metrics = trainer.iteration(state, iteration_key(loop_key, i))
         single.append(jax.device_get(metrics))
-    swept = read_jsonl(tmp_path / "member_001.jsonl")
-    other = read_jsonl(tmp_path / "member_000.jsonl")
+    swept = read_jsonl(tmp_path / "member_002.jsonl")  # cost limit 2.0, learning rate 1e-3
+    other = read_jsonl(tmp_path / "member_000.jsonl")  # cost limit 0.5
     assert len(swept) == 4
     for key in ("policy_loss", "value_loss", "validation_loss", "lambda_l", "lambda_s",
                 "cumulative_cost", "feasible_state_rate"):
@@ -67,8 +70,9 @@ def test_a_member_equals_the_single_run_with_its_seed_and_values(one_device_swee
     assert other[-1]["lambda_l"] != swept[-1]["lambda_l"]
 
 
-@pytest.mark.slow  # a second compile of the vmapped trainer, in a process with 2 CPU devices
-def test_members_placed_across_two_devices_train_as_on_one(one_device_sweep, tmp_path):
+@pytest.mark.slow  # a second compile of the vmapped trainer, in a process with 2 or 4 CPU devices
+@pytest.mark.parametrize("devices", [2, 4])
+def test_members_placed_across_devices_train_as_on_one(one_device_sweep, devices, tmp_path):
     one, _ = one_device_sweep
     flags = ["--env", RUN.env, "--algo", STATIC.algo, "--num-envs", str(STATIC.num_envs),
              "--rollout-length", str(STATIC.rollout_length), "--num-epochs",
@@ -76,13 +80,21 @@ def test_members_placed_across_two_devices_train_as_on_one(one_device_sweep, tmp
              "--total-steps", str(RUN.total_steps), "--eval-groups", str(RUN.eval_groups),
              "--eval-episodes-per-group", str(RUN.eval_episodes_per_group), "--eval-max-steps",
              str(RUN.eval_max_steps), "--seeds", "3", "--cost-limit", "0.5", "2.0",
-             "--learning-rate", "1e-3", "--devices", "2", "--out", str(tmp_path), "--no-progress"]
+             "--learning-rate", "1e-3", "3e-4", "--devices", str(devices), "--out", str(tmp_path),
+             "--no-progress"]
     result = subprocess.run([sys.executable, "-m", "lstc_jax.sweep", *flags], cwd=REPO,
                             env={**os.environ, "PYTHONPATH": str(REPO)}, capture_output=True,
                             text=True, timeout=600)
     assert result.returncode == 0, result.stderr[-2000:]
-    for name in ("member_000.jsonl", "member_001.jsonl"):
-        for a, b in zip(read_jsonl(one / name), read_jsonl(tmp_path / name), strict=True):
+    # The CLI orders the members by the trainer's hyperparameter fields, so pair them by value.
+    def files_by_member(out):
+        members = json.loads((out / "sweep.json").read_text())["members"]
+        return {tuple(sorted(m.items())): out / f"member_{i:03d}.jsonl" for i, m in enumerate(members)}
+
+    on_one, on_many = files_by_member(one), files_by_member(tmp_path)
+    assert sorted(on_one) == sorted(on_many) and len(on_one) == len(MEMBER_FILES)
+    for member, path in on_one.items():
+        for a, b in zip(read_jsonl(path), read_jsonl(on_many[member]), strict=True):
             for key in ("policy_loss", "lambda_l", "cumulative_cost", "episode_cost"):
                 np.testing.assert_allclose(a[key], b[key], rtol=1e-4, atol=1e-6, err_msg=key)
 
