@@ -113,11 +113,13 @@ def read_payload(directory: Path, quiet: bool = False) -> dict[str, Any]:
         return payload
 
 
-def load_checkpoint(directory: Path, template: Any) -> tuple[Any, dict[str, Any]]:
+def load_checkpoint(directory: Path, template: Any,
+                    quiet: bool = False) -> tuple[Any, dict[str, Any]]:
     """Restore a state shaped like ``template`` from the newest readable checkpoint
-    (``read_payload``); ``ValueError`` when it does not fit."""
+    (``read_payload``, which warns on a fall-back to the previous one unless ``quiet``);
+    ``ValueError`` when it does not fit."""
     path = Path(directory) / CHECKPOINT_NAME
-    payload = read_payload(directory, quiet=True)
+    payload = read_payload(directory, quiet)
     storable_template = _to_storable(template)
     try:
         restored = serialization.from_state_dict(storable_template, payload["state"])

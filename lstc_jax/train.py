@@ -439,7 +439,7 @@ def execute(plan: RunPlan, progress: bool = True) -> RunResult:
         print(f"warning: {spec.name} reports no 'feasibility' in its info: every window is "
               "unlabelled and the validation net is never trained", file=sys.stderr)
     if plan.resume:
-        state, _ = ckpt.load_checkpoint(plan.out, state)
+        state, _ = ckpt.load_checkpoint(plan.out, state, quiet=True)  # warned when planned
         state = trainer.place(state)
     start = int(state.iteration)
     batch = plan.static.batch_size

@@ -100,7 +100,8 @@ def test_a_damaged_newest_checkpoint_falls_back_to_the_previous_one(tmp_path, ca
     assert ckpt.read_payload(tmp_path)["meta"]["iteration"] == 1
     warning = capsys.readouterr().err
     assert "checkpoint.msgpack is unreadable" in warning and ckpt.PREVIOUS_NAME in warning
-    restored, meta = ckpt.load_checkpoint(tmp_path, first)
+    restored, meta = ckpt.load_checkpoint(tmp_path, first)  # lstc_jax.evaluate's path: warns too
+    assert "using the previous checkpoint" in capsys.readouterr().err
     assert meta["iteration"] == 1 and float(restored["w"][0]) == 1.0
     assert jnp.array_equal(jax.random.key_data(restored["key"]),
                            jax.random.key_data(first["key"]))

@@ -32,7 +32,6 @@ def test_members_are_the_product_of_seeds_and_values():
 
 #: Four members, so that they split over 1, 2 or 4 devices.
 MEMBERS = {"cost_limit": [0.5, 2.0], "learning_rate": [1e-3, 3e-4]}
-MEMBER_FILES = [f"member_{i:03d}.jsonl" for i in range(4)]
 
 
 @pytest.fixture(scope="module")
@@ -92,7 +91,7 @@ def test_members_placed_across_devices_train_as_on_one(one_device_sweep, devices
         return {tuple(sorted(m.items())): out / f"member_{i:03d}.jsonl" for i, m in enumerate(members)}
 
     on_one, on_many = files_by_member(one), files_by_member(tmp_path)
-    assert sorted(on_one) == sorted(on_many) and len(on_one) == len(MEMBER_FILES)
+    assert sorted(on_one) == sorted(on_many) and len(on_one) == len(sweep_members([3], MEMBERS))
     for member, path in on_one.items():
         for a, b in zip(read_jsonl(path), read_jsonl(on_many[member]), strict=True):
             for key in ("policy_loss", "lambda_l", "cumulative_cost", "episode_cost"):
