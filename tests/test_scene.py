@@ -8,7 +8,9 @@ from __future__ import annotations
 
 import functools
 import math
+import warnings
 
+import jax
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -197,6 +199,34 @@ def test_car_count_is_capped_by_the_traffic_slots():
     states, _ = scenes(4, traffic_density=1.0, accident_prob=0.0)
     counts = states.traffic.valid.sum(axis=1)
     assert np.all(counts == K)
+
+
+def test_default_traffic_slots_hold_every_car_the_banks_ask_for():
+    """``max_traffic=None`` (the default) becomes the most cars a map of the training or test
+    bank asks for at the default density 0.12, rounded up to a multiple of 4: the count by
+    MetaDrive's formula over each map's blocks (the oracle above), not the env's own helper."""
+    c = CONFIG
+    most = 0
+    for start, num in ((c.train_start_seed, c.num_train_maps), (c.test_start_seed, c.num_test_maps)):
+        bank = jax.tree_util.tree_map(np.asarray, c.map_bank(start, num))
+        for i in range(num):
+            cars = sum(math.floor(math.floor(NL * _centre_line_block_length(bank, i, b) / 10.0)
+                                  * 0.12) for b in range(1, NB + 1))
+            most = max(most, cars)
+    assert most > 0
+    assert K == 4 * math.ceil(most / 4)
+    assert K < 24  # fewer slots than the fixed 24 of earlier releases: what makes it faster
+
+
+def test_a_density_asking_for_more_cars_than_slots_warns_and_names_max_traffic():
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        ENV.make_params(traffic_density=0.12)
+        ENV.make_params(test=True)
+    with pytest.warns(UserWarning, match=r"max_traffic=\d+ caps them; pass max_traffic="):
+        ENV.make_params(traffic_density=0.3)
+    with pytest.warns(UserWarning, match="max_traffic"):  # the densest member of a batch counts
+        ENV.make_params(traffic_density=np.array([0.0, 0.5]))
 
 
 def test_zero_density_gives_no_cars_and_zero_accident_prob_no_objects():

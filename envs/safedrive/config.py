@@ -43,7 +43,11 @@ class EnvConfig:
       lane_width: metres (3.5); fixed per bank, so static.
       max_segments: road segment rows per map; ``None`` (default): the most any map of the
         vocabulary can need (16 for ``straight_curve``, 68 for ``full`` with 3 blocks).
-      max_traffic: traffic car slots per env; a density asking for more cars is capped here.
+      max_traffic: traffic car slots per env (every pairwise traffic rule costs K squared);
+        a density asking for more cars is capped here (``make_params`` warns). ``None``
+        (default): the most cars any map of the training and test banks asks for at
+        ``EnvParams``' default density (0.12, the paper's), rounded up to a multiple of 4
+        (``traffic_slots``): 16 on ``SafeDrive-v1``'s banks, 20 on ``SafeDrive-v0``'s.
       num_lidar_rays: lidar rays (30).
       train_start_seed, num_train_maps: the training map bank (seeds ``[start, start+num)``).
       test_start_seed, num_test_maps: the unseen test bank; its range must not meet the training one.
@@ -57,7 +61,7 @@ class EnvConfig:
     num_lanes: int = 3
     lane_width: float = 3.5
     max_segments: int | None = None
-    max_traffic: int = 24
+    max_traffic: int | None = None
     num_lidar_rays: int = 30
     train_start_seed: int = 1000
     num_train_maps: int = 20
@@ -87,7 +91,8 @@ class EnvConfig:
         # The original generator retries until a map fits; the others need their worst case.
         fewest = 2 * self.num_blocks + 2 if spec.is_original else spec.worst_case_segments
         _check("max_segments", self.max_segments, fewest, 256, integer=True)
-        _check("max_traffic", self.max_traffic, 1, 512, integer=True)
+        if self.max_traffic is not None:
+            _check("max_traffic", self.max_traffic, 1, 512, integer=True)
         _check("num_lidar_rays", self.num_lidar_rays, 1, 1024, integer=True)
         _check("train_start_seed", self.train_start_seed, 0, 2**31 - 1, integer=True)
         _check("num_train_maps", self.num_train_maps, 1, 100_000, integer=True)
@@ -101,6 +106,24 @@ class EnvConfig:
                 f"[{train.start}, {train.stop}) which overlap the test seeds "
                 f"[{test.start}, {test.stop}); the ranges must be disjoint"
             )
+        if self.max_traffic is None:
+            object.__setattr__(self, "max_traffic", traffic_slots(self))
+
+    def map_bank(self, start_seed: int, num_maps: int):
+        """The ``RoadMap`` bank of the maps of seeds ``[start_seed, start_seed + num_maps)``
+        (made once per process for every config with the same map settings)."""
+        key = (self.map_settings(), start_seed, num_maps)
+        if key not in _MAP_BANKS:
+            if len(_MAP_BANKS) >= 16:
+                _MAP_BANKS.pop(next(iter(_MAP_BANKS)))
+            _MAP_BANKS[key] = generator.make_map_bank(range(start_seed, start_seed + num_maps),
+                                                      self.map_spec())
+        return _MAP_BANKS[key]
+
+    def map_settings(self) -> tuple:
+        """The fields that decide the maps (not the traffic slots or the seeds)."""
+        return (self.num_blocks, self.num_lanes, self.lane_width, self.max_segments,
+                self.block_vocabulary, self.scenario)
 
     def map_spec(self, max_segments: int | None | str = "config"):
         """The ``generator.MapSpec`` of this config's maps."""
@@ -137,6 +160,28 @@ class EnvConfig:
     @property
     def num_box_slots(self) -> int:
         return self.max_traffic + self.num_static_box_slots
+
+
+#: Map banks made so far, by (``EnvConfig.map_settings()``, first seed, count); the oldest of
+#: more than 16 is dropped.
+_MAP_BANKS: dict = {}
+
+
+def most_cars_asked(maps, num_blocks: int, density: float) -> int:
+    """The most cars any map of the bank ``maps`` asks for at ``density``
+    (``generator.block_car_counts`` summed over its blocks)."""
+    counts = generator.block_car_counts(maps, num_blocks, float(density))
+    return int(np.max(np.sum(np.asarray(counts), axis=-1)))
+
+
+def traffic_slots(config: EnvConfig) -> int:
+    """The default ``max_traffic`` of ``config``: the most cars a map of its training or test
+    bank asks for at ``EnvParams``' default density, rounded up to a multiple of 4 (at least 4)."""
+    density = EnvParams.__dataclass_fields__["traffic_density"].default
+    most = max(most_cars_asked(config.map_bank(start, num), config.num_blocks, density)
+               for start, num in ((config.train_start_seed, config.num_train_maps),
+                                  (config.test_start_seed, config.num_test_maps)))
+    return max(4, 4 * math.ceil(most / 4))
 
 
 #: (field, low, high, low_open) for the scalar fields of EnvParams.

@@ -16,7 +16,7 @@ Example::
 """
 from __future__ import annotations
 
-import functools
+import warnings
 
 import jax
 import jax.numpy as jnp
@@ -28,7 +28,7 @@ from envs.safedrive import (contacts, dynamics, feasibility, generator, observat
                              traffic)
 from envs.safedrive.road import (LINE_CONTINUOUS, RoadMap, frenet_on_segment, frenet_to_world,
                                  localize, reference_pose, world_to_frenet)
-from envs.safedrive.config import EnvConfig, validate_params
+from envs.safedrive.config import EnvConfig, most_cars_asked, validate_params
 from envs.safedrive.types import OBS_SIZE, EgoState, EnvParams, Info, State, road_of, road_view
 
 @struct.dataclass
@@ -47,11 +47,6 @@ SPAWN_LONGITUDE = 5.0
 ARRIVE_WINDOW = 5.0
 
 
-@functools.lru_cache(maxsize=16)
-def _map_bank(config: EnvConfig, start_seed: int, num_maps: int) -> RoadMap:
-    return generator.make_map_bank(range(start_seed, start_seed + num_maps), config.map_spec())
-
-
 class SafeDriveEnv(Environment[State, EnvParams]):
     """One SafeDrive environment; jit/vmap ``reset`` and ``step`` for speed.
 
@@ -66,7 +61,7 @@ class SafeDriveEnv(Environment[State, EnvParams]):
         self.config = config if config is not None else EnvConfig()
 
     def _bank(self, start_seed: int, num_maps: int) -> RoadMap:
-        return _map_bank(self.config, start_seed, num_maps)
+        return self.config.map_bank(start_seed, num_maps)
 
     def make_params(self, test: bool = False, seeds: range | None = None,
                     scenario: str | None = None, **overrides) -> EnvParams:
@@ -110,7 +105,14 @@ class SafeDriveEnv(Environment[State, EnvParams]):
                 except (TypeError, ValueError):
                     raise ValueError(f"{name} must be a number, got {value!r}") from None
             overrides[name] = value
-        validate_params(defaults.replace(**overrides))
+        validated = validate_params(defaults.replace(**overrides))
+        density = float(np.max(np.asarray(validated.traffic_density)))
+        asked = most_cars_asked(maps, c.num_blocks, density)
+        if asked > c.max_traffic:
+            warnings.warn(f"traffic_density={density:g} asks for up to {asked} cars on a map of "
+                          f"this bank, but max_traffic={c.max_traffic} caps them; pass "
+                          f"max_traffic={asked} (or more) to envs.make for all of them",
+                          stacklevel=2)
         # Overrides take the dtype of the default, so an int 0 for a float field neither retraces
         # nor mixes dtypes in a batch.
         typed = {k: v if k in ("maps", "dynamics") else jnp.asarray(v, getattr(defaults, k).dtype)

@@ -576,6 +576,26 @@ def _wrap(angle: float) -> float:
     return (angle + math.pi) % (2.0 * math.pi) - math.pi
 
 
+#: Metres between MetaDrive's traffic spawn slots along a spawn road's lanes.
+SPAWN_GAP = 10.0
+
+
+def block_car_counts(road: RoadMap, num_blocks: int, density) -> jnp.ndarray:
+    """Cars MetaDrive's ``TrafficManager`` asks for in each block after the first at
+    ``density``: ``floor(floor(sum of the block's spawn roads' lane lengths / SPAWN_GAP) *
+    density)``, counting every lane (on an arc, lane j is ``1 + kappa (j + 1/2) w`` times the
+    reference line). ``road``: one map, or a bank (leading map axis); returns (..., num_blocks).
+    A reset places fewer where the free slots run out."""
+    n = road.num_lanes.astype(jnp.float32)
+    seg_lane_len = road.length * (n + road.curvature * road.lane_width * n * n / 2.0)
+    seg_lane_len = jnp.where(road.valid & road.spawnable, seg_lane_len, 0.0)
+    seg_block = jnp.where(road.valid & (road.block >= 1), road.block, 0)
+    blocks = jnp.arange(1, num_blocks + 1)
+    in_block = seg_block[..., None, :] == blocks[:, None]
+    lane_len = jnp.sum(jnp.where(in_block, seg_lane_len[..., None, :], 0.0), axis=-1)
+    return jnp.floor(jnp.floor(lane_len / SPAWN_GAP) * density)
+
+
 def make_map_bank(seeds, spec: MapSpec, block_vocabulary: str | None = None) -> RoadMap:
     """Stack the maps of ``seeds`` into one ``RoadMap`` whose arrays have a leading map axis.
 

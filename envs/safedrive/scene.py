@@ -48,7 +48,7 @@ TRIANGLE_RADIUS = 0.5
 TRIANGLE_BEHIND = 10.0
 BARRIER_LENGTH = 0.3
 BARRIER_WIDTH = 2.0
-SPAWN_GAP = 10.0
+SPAWN_GAP = generator.SPAWN_GAP
 CAR_REACH = 0.5 * math.hypot(5.74, 2.3)  # half-diagonal of the largest traffic car (XL)
 
 
@@ -239,15 +239,8 @@ def sample_traffic(key: jax.Array, road: RoadMap, config: EnvConfig, params: Env
     slot_xy, slot_heading = frenet_to_world(road, row, slot_s[:1, :1, :], slot_d)
     slot_heading = jnp.broadcast_to(slot_heading, (R, nl, M))
     slot_ok = slot_ok & ~_near_static_object(objects, slot_xy)
-    # MetaDrive counts the length of every lane of the block's spawn roads, accident lanes
-    # included (they only lose their slots): on an arc lane j is (1 + kappa (j + 1/2) w) times
-    # the reference line.
-    n = road.num_lanes.astype(jnp.float32)
-    seg_lane_len = road.length * (n + road.curvature * road.lane_width * n * n / 2.0)
-    seg_lane_len = jnp.where(road.valid & road.spawnable, seg_lane_len, 0.0)
+    wanted = generator.block_car_counts(road, nb, params.traffic_density)
     blocks = jnp.arange(1, nb + 1)
-    lane_len = jnp.sum(jnp.where(seg_block[None, :] == blocks[:, None], seg_lane_len[None, :], 0.0), 1)
-    wanted = jnp.floor(jnp.floor(lane_len / SPAWN_GAP) * params.traffic_density)
     # Random free slots within each block: the ``wanted`` highest of random scores among the
     # block's free slots (a top-k per block, no full sort).
     group = jnp.where(slot_block >= 1, slot_block, 0).reshape(-1)
