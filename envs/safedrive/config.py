@@ -7,6 +7,7 @@ field and its allowed range.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 
 import numpy as np
@@ -111,19 +112,9 @@ class EnvConfig:
 
     def map_bank(self, start_seed: int, num_maps: int):
         """The ``RoadMap`` bank of the maps of seeds ``[start_seed, start_seed + num_maps)``
-        (made once per process for every config with the same map settings)."""
-        key = (self.map_settings(), start_seed, num_maps)
-        if key not in _MAP_BANKS:
-            if len(_MAP_BANKS) >= 16:
-                _MAP_BANKS.pop(next(iter(_MAP_BANKS)))
-            _MAP_BANKS[key] = generator.make_map_bank(range(start_seed, start_seed + num_maps),
-                                                      self.map_spec())
-        return _MAP_BANKS[key]
-
-    def map_settings(self) -> tuple:
-        """The fields that decide the maps (not the traffic slots or the seeds)."""
-        return (self.num_blocks, self.num_lanes, self.lane_width, self.max_segments,
-                self.block_vocabulary, self.scenario)
+        (made once per process and config). Cached without the traffic slots, which
+        ``traffic_slots`` resolves from these very banks."""
+        return _map_bank(dataclasses.replace(self, max_traffic=1), start_seed, num_maps)
 
     def map_spec(self, max_segments: int | None | str = "config"):
         """The ``generator.MapSpec`` of this config's maps."""
@@ -162,9 +153,9 @@ class EnvConfig:
         return self.max_traffic + self.num_static_box_slots
 
 
-#: Map banks made so far, by (``EnvConfig.map_settings()``, first seed, count); the oldest of
-#: more than 16 is dropped.
-_MAP_BANKS: dict = {}
+@functools.lru_cache(maxsize=16)
+def _map_bank(config: EnvConfig, start_seed: int, num_maps: int):
+    return generator.make_map_bank(range(start_seed, start_seed + num_maps), config.map_spec())
 
 
 def most_cars_asked(maps, num_blocks: int, density: float) -> int:
