@@ -79,7 +79,8 @@ def rollout(networks, params, env, env_params, num_episodes: int, max_steps: int
                        arrive=info.arrive_dest, truncated=ts.truncated, speed=info.speed_kmh,
                        completion=info.route_completion, feasibility=info.feasibility,
                        car_along=car_along, car_across=car_across, car_speed=car_speed,
-                       car_to_target_lane=car_to_target)
+                       car_to_target_lane=car_to_target, steering=action[:, 0],
+                       throttle=action[:, 1], obs=obs)
             return (states, ts.obs, running & ~ts.done), out
 
         _, out = jax.lax.scan(body, (states, ts.obs, jnp.ones(num_episodes, bool)),

@@ -138,6 +138,13 @@ class Hyperparams:
         The default is the paper's budget of 1e7 steps, fixed rather than tied to a run's
         ``total_steps`` so that a run resumed with a larger ``total_steps`` continues exactly;
         give a longer run its own length here.
+      final_log_std: the policy's log standard deviation at most, once
+        ``log_std_anneal_steps`` env steps have passed; the bound falls linearly from
+        ``init_log_std`` at step 0 to this value then, and stays there (at
+        ``log_std_anneal_steps`` 0 it stays at ``init_log_std``). ``inf``, the default, leaves
+        the learned log std unbounded, as the paper does.
+      log_std_anneal_steps: env steps over which that bound falls (unused at ``final_log_std``
+        ``inf``).
     """
 
     learning_rate: Any = 3e-4
@@ -160,13 +167,16 @@ class Hyperparams:
     lambda_max: Any = math.inf
     exit_cost_scale: Any = 10.0
     lr_anneal_steps: Any = 1e7
+    final_log_std: Any = math.inf
+    log_std_anneal_steps: Any = 1e7
 
 
 HYPERPARAM_NAMES = tuple(f.name for f in dataclasses.fields(Hyperparams))
 
 #: Hyperparameters added after run folders of the same format were written, with the value such
 #: a folder's run used: a run without the field resumes, and is evaluated, as it was trained.
-HYPERPARAMS_BEFORE_THEIR_FIELD = {"exit_cost_scale": 1.0}
+HYPERPARAMS_BEFORE_THEIR_FIELD = {"exit_cost_scale": 1.0, "final_log_std": math.inf,
+                                  "log_std_anneal_steps": 1e7}
 
 # Allowed range of each float: (low, high, low_inclusive, high_inclusive).
 HYPERPARAM_RANGES: dict[str, tuple[float, float, bool, bool]] = {
@@ -190,6 +200,8 @@ HYPERPARAM_RANGES: dict[str, tuple[float, float, bool, bool]] = {
     "lambda_max": (0.0, math.inf, False, True),
     "exit_cost_scale": (0.0, math.inf, True, False),
     "lr_anneal_steps": (0.0, math.inf, True, False),
+    "final_log_std": (-10.0, math.inf, True, True),
+    "log_std_anneal_steps": (0.0, math.inf, True, False),
 }
 
 

@@ -95,6 +95,9 @@ HYPER_HELP = {
     "exit_cost_scale": "factor on a road exit's cost as the cost critic sees it (1: the paper)",
     "lr_anneal_steps": "env steps over which the learning rates fall linearly to 0 "
                        "(0: constant)",
+    "final_log_std": "bound on the policy's log std after log_std_anneal_steps, falling "
+                     "linearly from init_log_std (inf: unbounded, the paper)",
+    "log_std_anneal_steps": "env steps over which the log std bound falls to final_log_std",
 }
 RUN_HELP = {
     "env": "environment (SafeDrive-v1, SafeDrive-v0, gymnax:<id>, probe:<name>)",

@@ -126,6 +126,17 @@ def learning_rate_scale(env_steps: jax.Array, anneal_steps: jax.Array) -> jax.Ar
     return jnp.where(anneal_steps > 0, jnp.clip(1.0 - progress, 0.0, 1.0), 1.0)
 
 
+def log_std_bound(env_steps: jax.Array, init_log_std: jax.Array, final_log_std: jax.Array,
+                  anneal_steps: jax.Array) -> jax.Array:
+    """The bound () on the policy's log std after ``env_steps`` training steps: linear from
+    ``init_log_std`` at step 0 to ``final_log_std`` at ``anneal_steps`` and constant after
+    (``init_log_std`` throughout where ``anneal_steps`` is 0); ``inf`` where ``final_log_std``
+    is ``inf`` (no bound)."""
+    progress = 1.0 - learning_rate_scale(env_steps, anneal_steps)
+    bounded = init_log_std + (jnp.minimum(final_log_std, 1e30) - init_log_std) * progress
+    return jnp.where(jnp.isinf(final_log_std), jnp.inf, bounded)
+
+
 def make_optimizer(learning_rate: jax.Array, max_grad_norm: jax.Array) -> optax.GradientTransformation:
     """Global-norm clip then Adam (eps 1e-5, as CleanRL/PureJaxRL); both may be traced values."""
     return optax.chain(optax.clip_by_global_norm(max_grad_norm), optax.adam(learning_rate, eps=1e-5))
@@ -379,10 +390,14 @@ class OnPolicyTrainer:
         )
 
         new_params, new_opt, stats = self.optimise(train_state, batch, lambda_l, lambda_s, key)
+        env_steps = train_state.env_steps + config.batch_size
+        new_params = new_params.replace(policy_log_std=jnp.minimum(
+            new_params.policy_log_std,
+            log_std_bound(env_steps, hp.init_log_std, hp.final_log_std,
+                          hp.log_std_anneal_steps)))
 
         # --- bookkeeping ------------------------------------------------------------------------
         step_cost = jnp.sum(transitions.cost)
-        env_steps = train_state.env_steps + config.batch_size
         cumulative_cost = train_state.cumulative_cost + step_cost
         means = episodes.window_means(episode_window)
         reached = transitions.next_label

@@ -81,6 +81,36 @@ def test_learning_rates_anneal_linearly_to_zero(ppo_on_target_probe):
     assert moved[0] > 0.0 and moved[1] > 0.0 and moved[2] == 0.0, moved
 
 
+def test_the_log_std_bound_falls_linearly_and_holds_the_policy_std(ppo_on_target_probe):
+    """``final_log_std`` -2.5 over 2 iterations from ``init_log_std`` -0.5: bounds -1.5 after
+    the first iteration and -2.5 after the second and third (by hand); the learned log std never
+    exceeds them, and it sits on them here (within 0.01), where an unbounded update keeps it
+    above -1. ``inf`` (the default) bounds nothing."""
+    from lstc_jax.trainer import log_std_bound
+
+    trainer, _, _ = ppo_on_target_probe
+    batch = trainer.config.batch_size
+    steps = jnp.asarray([0, batch, 2 * batch, 3 * batch], jnp.int32)
+    bound = log_std_bound(steps, jnp.float32(-0.5), jnp.float32(-2.5), jnp.float32(2 * batch))
+    np.testing.assert_allclose(bound, [-0.5, -1.5, -2.5, -2.5], rtol=1e-6)
+    np.testing.assert_array_equal(
+        log_std_bound(steps, jnp.float32(-0.5), jnp.float32(-2.5), jnp.float32(0.0)), -0.5)
+    assert np.all(np.isinf(log_std_bound(steps, jnp.float32(-0.5), jnp.float32(np.inf),
+                                         jnp.float32(2 * batch))))
+    step = jax.jit(trainer.iteration_impl)
+    init_key, loop_key = run_keys(0)
+    hparams = Hyperparams(learning_rate=1e-3, final_log_std=-2.5, log_std_anneal_steps=2.0 * batch)
+    state = trainer.init(init_key, hparams)
+    for i, expected in enumerate([-1.5, -2.5, -2.5]):
+        state, metrics = step(state, iteration_key(loop_key, i), trainer.env_params)
+        log_std = np.asarray(state.params.policy_log_std)
+        assert np.all(log_std <= expected + 1e-6), (i, log_std)
+        np.testing.assert_allclose(log_std, expected, atol=0.01)  # an update lowers it a little
+    unbounded = trainer.init(init_key, Hyperparams(learning_rate=1e-3,
+                                                   log_std_anneal_steps=2.0 * batch))
+    unbounded, _ = step(unbounded, iteration_key(loop_key, 0), trainer.env_params)
+    assert np.all(np.asarray(unbounded.params.policy_log_std) > -1.0)
+
 @pytest.mark.slow
 def test_constraints_lower_the_cost_of_the_costly_shortcut():
     env = CostlyShortcutProbe()
