@@ -27,14 +27,13 @@ class LSTCTrainer(PPOTrainer):
             accuracy=losses.validation_accuracy(batch_validation.reshape(-1), label.reshape(-1)),
             windows=flatten_steps(window_obs))
 
-    def short_term_penalty(self, params: networks.NetworkParams, mb: Batch, hp) -> jax.Array:
+    def short_term_terms(self, params: networks.NetworkParams, mb: Batch, hp):
+        """One forward pass of B_phi serves the policy's penalty (gradient stopped) and the
+        validation loss (Eq. 13)."""
         validation = self.networks.window_validation(params, mb.windows)
-        return losses.validation_penalty(jax.lax.stop_gradient(validation), mb.window_in_range,
-                                         self.config.validation_baseline)
-
-    def auxiliary_loss(self, params: networks.NetworkParams, mb: Batch, hp) -> jax.Array:
-        validation = self.networks.window_validation(params, mb.windows)
-        return losses.validation_loss(validation, mb.window_label, hp.validation_margin)
+        penalty = losses.validation_penalty(jax.lax.stop_gradient(validation),
+                                            mb.window_in_range, self.config.validation_baseline)
+        return penalty, losses.validation_loss(validation, mb.window_label, hp.validation_margin)
 
     def auxiliary_update(self, params, grads, opt_states, lr_scale, hp):
         val_params, val_state = adam_step(

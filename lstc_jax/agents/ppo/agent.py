@@ -19,21 +19,19 @@ from lstc_jax.trainer import (Batch, OnPolicyTrainer, TrainState, adam_step, lea
 class PPOTrainer(OnPolicyTrainer):
     """``optimise``: ``num_epochs`` x ``num_minibatches`` clipped-surrogate steps.
 
-    Subclasses add a term through ``short_term_penalty``, ``auxiliary_loss`` and
-    ``auxiliary_update`` (each a no-op here)."""
+    Subclasses add a term through ``short_term_terms`` and ``auxiliary_update`` (each a no-op
+    here)."""
 
-    def short_term_penalty(self, params: networks.NetworkParams, mb: Batch, hp) -> jax.Array:
-        """The per-sample B(tau^n) of Eq. 16 that lambda_s weighs (N,); 0 here."""
+    def short_term_terms(self, params: networks.NetworkParams, mb: Batch, hp
+                         ) -> tuple[jax.Array, jax.Array]:
+        """``(penalty, auxiliary_loss)``: the per-sample B(tau^n) of Eq. 16 that lambda_s weighs
+        (N,), held constant, and a loss () of networks other than the policy and the critics;
+        zeros here."""
         del params, hp
-        return jnp.zeros_like(mb.old_log_prob)
-
-    def auxiliary_loss(self, params: networks.NetworkParams, mb: Batch, hp) -> jax.Array:
-        """A loss of networks other than the policy and the critics; 0 here."""
-        del params, mb, hp
-        return jnp.float32(0.0)
+        return jnp.zeros_like(mb.old_log_prob), jnp.float32(0.0)
 
     def auxiliary_update(self, params, grads, opt_states, lr_scale, hp):
-        """Step the networks of ``auxiliary_loss``; ``(params, opt_states)`` unchanged here."""
+        """Step the networks of the auxiliary loss; ``(params, opt_states)`` unchanged here."""
         del grads, lr_scale, hp
         return params, opt_states
 
@@ -46,8 +44,7 @@ class PPOTrainer(OnPolicyTrainer):
             mean, log_std = nets.policy(p, mb.obs)
             log_prob = networks.gaussian_log_prob(mean, log_std, mb.raw_action)
             entropy = networks.gaussian_entropy(log_std)
-            penalty = self.short_term_penalty(p, mb, hp)
-            auxiliary = self.auxiliary_loss(p, mb, hp)
+            penalty, auxiliary = self.short_term_terms(p, mb, hp)
             adv = losses.penalized_advantage(
                 mb.advantage, mb.cost_advantage, penalty, lambda_l, lambda_s,
                 config.penalty_scale)
