@@ -26,6 +26,7 @@ from typing import Sequence
 import jax
 
 from lstc_jax import checkpoint as ckpt
+from lstc_jax import compile_cache
 from lstc_jax.evaluation import METRICS, group_statistics
 from lstc_jax.networks import EVAL_POLICIES
 
@@ -111,6 +112,7 @@ def markdown_table(stats, title: str, groups: int, episodes: int) -> str:
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    compile_cache.enable()
     try:
         static, run, trainer, spec, state = load_run(args.checkpoint)
         if args.seeds is not None or args.scenario is not None:

@@ -32,6 +32,7 @@ from typing import Any, Sequence
 import jax
 
 from lstc_jax import checkpoint as ckpt
+from lstc_jax import compile_cache
 from lstc_jax import config as cfg
 from lstc_jax import sharding
 from lstc_jax.env_factory import DEFAULT_TRAIN_MAPS, EnvSpec, make_env
@@ -508,6 +509,7 @@ def execute(plan: RunPlan, progress: bool = True) -> RunResult:
 
 def main(argv: Sequence[str] | None = None) -> int:
     given = vars(build_parser().parse_args(argv))
+    compile_cache.enable()
     progress = not given.pop("no_progress", False)
     try:
         processes = process_settings(given)
