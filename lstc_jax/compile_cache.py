@@ -2,8 +2,10 @@
 
 Compiling a training iteration takes 30-60 s on a 2-core CPU; with the cache, a later run of the
 same shapes (the same command again, a resumed run, an evaluation of a finished one) loads the
-compiled program from disk in about a second. JAX keys each entry on the program, its compile
-options and the JAX version, so a changed program or a new JAX compiles afresh.
+compiled program from disk instead (``experiments/bench_compile_cache.py``: the first iteration
+starts after about 8 s, tracing included, instead of about 40). JAX keys each entry on the
+program, its compile options and the JAX version, so a changed program or a new JAX compiles
+afresh.
 
 The folder is ``$LSTC_JAX_CACHE`` where set (``off`` turns the cache off), else
 ``~/.cache/lstc-jax/xla``. A cache folder already given to JAX (``JAX_COMPILATION_CACHE_DIR``)

@@ -32,6 +32,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from lstc_jax import compile_cache
 from lstc_jax import config as cfg
 from lstc_jax import sharding
 from lstc_jax.checkpoint import atomic_write_bytes
@@ -186,6 +187,7 @@ def _write_summary(out: Path, rows: list[dict[str, Any]]) -> None:
 
 def main(argv: Sequence[str] | None = None) -> int:
     given = vars(build_parser().parse_args(argv))
+    compile_cache.enable()
     progress = not given.pop("no_progress", False)
     try:
         devices = setup_devices(given)
