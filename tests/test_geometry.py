@@ -12,7 +12,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from hypothesis import assume, given, settings
+from hypothesis import assume, example, given, settings
 from hypothesis import strategies as st
 from shapely import affinity
 from shapely.geometry import LineString, Point, Polygon, box
@@ -135,40 +135,49 @@ def shapely_ray_distance(shape, ox, oy, angle_rad) -> float:
     return math.inf if hit.is_empty else Point(ox, oy).distance(hit)
 
 
-def assert_bracketed(value, grown, shrunk, tol=1e-3):
-    """``value`` lies between the distances to a grown and a shrunk copy of the shape. Only the
-    grown copy containing the origin puts it within MARGIN of the boundary: either answer."""
-    if math.isinf(grown) and not math.isinf(shrunk):
+def assert_bracketed(value, grown, shrunk, origin_in_margin, tol=1e-3):
+    """``value`` lies between the distances to a grown and a shrunk copy of the shape. Where
+    only the grown copy contains the origin (``origin_in_margin``), the origin lies within
+    MARGIN of the boundary and either answer stands (a hit at about 0, or none)."""
+    if origin_in_margin:
+        assert math.isinf(value) or value <= shrunk + tol, (value, grown, shrunk)
         return
     assert grown - tol <= value <= shrunk + tol or (math.isinf(value) and math.isinf(shrunk)), (
         value, grown, shrunk)
+
+
+def in_margin(grown_shape, shrunk_shape, ox, oy) -> bool:
+    """Whether the grown copy contains the origin and the shrunk one does not."""
+    origin = Point(ox, oy)
+    return grown_shape.contains(origin) and not shrunk_shape.contains(origin)
 
 
 @settings_fast
 @given(coordinate, coordinate, angle, coordinate, coordinate, angle, side, side)
 def test_ray_box_distance_matches_shapely(ox, oy, ray_angle, bx, by, bh, length, width):
     bx, by = ox + bx, oy + by
-    grown = shapely_ray_distance(shapely_box(bx, by, bh, length, width, grow=MARGIN), ox, oy,
-                                 ray_angle)
-    shrunk = shapely_ray_distance(shapely_box(bx, by, bh, length, width, grow=-MARGIN), ox, oy,
-                                  ray_angle)
+    big = shapely_box(bx, by, bh, length, width, grow=MARGIN)
+    small = shapely_box(bx, by, bh, length, width, grow=-MARGIN)
+    grown = shapely_ray_distance(big, ox, oy, ray_angle)
+    shrunk = shapely_ray_distance(small, ox, oy, ray_angle)
     direction = [math.cos(ray_angle), math.sin(ray_angle)]
     value = float(ray_box_jit(*f32([ox, oy], direction, [bx, by], bh, length, width)))
-    assert_bracketed(value, grown, shrunk)
+    assert_bracketed(value, grown, shrunk, in_margin(big, small, ox, oy))
 
 
 @settings_fast
 @given(coordinate, coordinate, angle, coordinate, coordinate, radius)
+@example(ox=0.0, oy=0.0, ray_angle=4.75, px=1.0, py=0.0, r=1.0)  # the origin on the circle
 def test_ray_circle_distance_matches_shapely(ox, oy, ray_angle, px, py, r):
     px, py = ox + px, oy + py
     # Inscribed 1024-gons: within 5e-6 * r of the true circle, far inside MARGIN.
-    grown = shapely_ray_distance(Point(px, py).buffer(r + MARGIN, quad_segs=256), ox, oy,
-                                 ray_angle)
-    shrunk = shapely_ray_distance(Point(px, py).buffer(r - MARGIN, quad_segs=256), ox, oy,
-                                  ray_angle)
+    big = Point(px, py).buffer(r + MARGIN, quad_segs=256)
+    small = Point(px, py).buffer(r - MARGIN, quad_segs=256)
+    grown = shapely_ray_distance(big, ox, oy, ray_angle)
+    shrunk = shapely_ray_distance(small, ox, oy, ray_angle)
     direction = [math.cos(ray_angle), math.sin(ray_angle)]
     value = float(ray_circle_jit(*f32([ox, oy], direction, [px, py], r)))
-    assert_bracketed(value, grown, shrunk)
+    assert_bracketed(value, grown, shrunk, in_margin(big, small, ox, oy))
 
 
 def test_ray_distances_on_hand_made_cases():
