@@ -1,6 +1,6 @@
 """What the persistent compilation cache saves a repeated ``python -m lstc_jax.train``.
 
-    python experiments/bench_compile_cache.py [--json] [--algo lstc] [--iterations 2]
+    python -m experiments.bench_compile_cache [--json] [--algo lstc] [--iterations 2]
 
 Runs the same short training command (the default shapes: 500 envs x 40 steps, a tiny
 evaluation) three times in fresh processes: with the cache off, then twice with an empty cache
@@ -18,6 +18,8 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+
+from experiments.reproduce_paper import _commit
 
 REPO = Path(__file__).resolve().parents[1]
 FIRST = re.compile(r"first iteration \(compile included\): ([0-9.]+) s")
@@ -39,32 +41,23 @@ def run_once(algo: str, iterations: int, cache: str, out: Path) -> dict:
             "wall_s": round(wall, 1)}
 
 
-def _commit() -> str:
-    try:
-        return subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=REPO, text=True,
-                              capture_output=True, check=True).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
-
-
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--algo", default="lstc")
     parser.add_argument("--iterations", type=int, default=2)
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args(argv)
-    rows = []
+    commit = _commit()
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         cache = tmp / "cache"
         for name, setting in (("off", "off"), ("cold", str(cache)), ("warm", str(cache))):
             row = {"algo": args.algo, "cache": name, "iterations": args.iterations,
                    **run_once(args.algo, args.iterations, setting, tmp / f"run-{name}"),
-                   "commit": _commit()}
+                   "commit": commit}
             if name != "off":
                 row["cache_mb"] = round(sum(p.stat().st_size for p in cache.rglob("*")
                                             if p.is_file()) / 2**20, 1)
-            rows.append(row)
             print(json.dumps(row) if args.json else
                   f"{name:>4}: first iteration {row['first_iteration_s']} s, "
                   f"process {row['wall_s']} s", flush=True)

@@ -584,8 +584,9 @@ def block_car_counts(road: RoadMap, num_blocks: int, density) -> jnp.ndarray:
     """Cars MetaDrive's ``TrafficManager`` asks for in each block after the first at
     ``density``: ``floor(floor(sum of the block's spawn roads' lane lengths / SPAWN_GAP) *
     density)``, counting every lane, accident lanes included (they only lose their slots; on an
-    arc, lane j is ``1 + kappa (j + 1/2) w`` times the reference line). ``road``: one map, or a bank (leading map axis); returns (..., num_blocks).
-    A reset places fewer where the free slots run out."""
+    arc, lane j is ``1 + kappa (j + 1/2) w`` times the reference line). ``road``: one map, or a
+    bank (leading map axis); returns (..., num_blocks). A reset places fewer where the free
+    slots run out."""
     n = road.num_lanes.astype(jnp.float32)
     seg_lane_len = road.length * (n + road.curvature * road.lane_width * n * n / 2.0)
     seg_lane_len = jnp.where(road.valid & road.spawnable, seg_lane_len, 0.0)
