@@ -3,6 +3,9 @@
 ``SafeDrive-v1`` (the default): random maps from MetaDrive's whole block vocabulary with its V2
 probabilities (Straight, Curve, ramps, roundabouts, X and T intersections): SafeMetaDriveEnv's
 ``map=3``, the paper's setting. ``SafeDriveFull-v0`` is the same env under its older name.
+``SafeDrive-StrayLines-v1``: ``SafeDrive-v1`` whose episodes also end where the ego touches the
+continuous lines MetaDrive 0.4.3 misplaces on ramp blocks (``EnvConfig.stray_lines``), as
+MetaDrive's own do.
 ``SafeDrive-v0``: random Straight/Curve maps only, for quick experiments.
 ``SafeDrive-<Scenario>-v0`` (``InRamp``, ``SharpLeft``, ``Roundabout``, ``Intersection``): the
 paper's named scenario families, train and test banks alike.
@@ -29,7 +32,8 @@ def _camel(name: str) -> str:
 
 DEFAULT_ENV_ID = "SafeDrive-v1"
 _REGISTRY = {"SafeDrive-v1": _maker(block_vocabulary="full"), "SafeDrive-v0": _maker(),
-             "SafeDriveFull-v0": _maker(block_vocabulary="full")}
+             "SafeDriveFull-v0": _maker(block_vocabulary="full"),
+             "SafeDrive-StrayLines-v1": _maker(block_vocabulary="full", stray_lines=True)}
 _REGISTRY.update({f"SafeDrive-{_camel(name)}-v0": _maker(scenario=name) for name in SCENARIOS})
 
 

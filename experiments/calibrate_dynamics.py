@@ -5,8 +5,10 @@ Usage::
     python -m experiments.calibrate_dynamics [--traces PATH] [--no-fit]   # from the repo root
 
 1. The longitudinal constants are read straight off the traces: full-throttle acceleration,
-   coasting deceleration, the friction-limited full-brake deceleration, and how the distance of
-   a step relates to the speeds at its two ends.
+   coasting deceleration, the full-brake deceleration, and how the distance of a step relates to
+   the speeds at its two ends. The brake model (each class's knee, the slope past it and the cap)
+   is fitted to MetaDrive's brake runs (``tests/data/metadrive/brakes.npz``, every vehicle class
+   braked with seven brake forces) by least squares.
 2. The constants that couple steering and speed (effective wheelbase, slip arm, understeer
    gradient, the two lags, the turn drag and the yaw inertia) are fitted by a damped Gauss-Newton (Levenberg-Marquardt) loop on the open-loop replay of every
    trace; the Jacobian comes from ``jax.jacfwd`` through the simulator itself.
@@ -31,6 +33,9 @@ from envs.safedrive import dynamics as dyn
 
 REPO = Path(__file__).resolve().parents[1]
 DEFAULT_TRACES = REPO / "tests" / "data" / "metadrive" / "metadrive_ego_traces.npz"
+DEFAULT_BRAKES = REPO / "tests" / "data" / "metadrive" / "brakes.npz"
+#: ``vehicle_model`` of each kind in ``brakes.npz`` (KIND_EGO, S, M, L, XL).
+BRAKE_MODELS = ("default", "s", "m", "l", "xl")
 
 # Parameters fitted in step 2, each optimised as log(value) (they are all positive) except the
 # understeer gradient, which is optimised as is.
@@ -117,9 +122,60 @@ def measure_longitudinal(traces) -> dict[str, float]:
         "idle_brake_decel": idle_decel,
         "idle_brake_decel_model": dyn.N_WHEELS * dyn.IDLE_BRAKE_IMPULSE / (mass * dyn.PHYSICS_STEP),
         "brake_decel": brake_decel,
-        "brake_friction_ratio": brake_decel / (friction * dyn.GRAVITY),
+        "brake_decel_over_friction_g": brake_decel / (friction * dyn.GRAVITY),
         "distance_blend": blend,
     }
+
+
+def steady_brake_decels(brakes: dict) -> np.ndarray:
+    """(R,) the median deceleration (m/s^2) of each brake run after its first step, while the
+    car is above 1.5 m/s."""
+    out = []
+    for speed in brakes["speed"]:
+        speed = speed[~np.isnan(speed)]
+        decel = -np.diff(speed)[1:] / 0.1
+        out.append(float(np.median(decel[speed[2:] > 1.5])))
+    return np.asarray(out)
+
+
+def model_brake_decels(brakes: dict, params: dyn.DynamicsParams, knees=None) -> np.ndarray:
+    """(R,) ``dynamics.longitudinal_accel`` at full brake for each run's class and brake force."""
+    kind = jnp.asarray([BRAKE_MODELS.index(str(m)) for m in brakes["model"]], jnp.int32)
+    spec = dyn._spec_from_kind(kind, jnp.full(kind.shape, dyn.EGO_ENGINE_FORCE),
+                               jnp.asarray(brakes["brake_force"], jnp.float32))
+    if knees is not None:
+        spec = spec.replace(brake_knee=jnp.asarray(knees, jnp.float32)[kind])
+    return -np.asarray(dyn.longitudinal_accel(jnp.full(kind.shape, 10.0), jnp.full(kind.shape, -1.0),
+                                              spec, params))
+
+
+def fit_brakes(brakes: dict, params: dyn.DynamicsParams, steps: int = 3000):
+    """Least squares (Adam on the five knees, the slide slope and the cap ratio) of
+    ``model_brake_decels`` against ``steady_brake_decels``. Returns (knees (5,), params with the
+    fitted slope and cap)."""
+    import optax
+
+    target = jnp.asarray(steady_brake_decels(brakes), jnp.float32)
+    kind = jnp.asarray([BRAKE_MODELS.index(str(m)) for m in brakes["model"]], jnp.int32)
+    spec = dyn._spec_from_kind(kind, jnp.full(kind.shape, dyn.EGO_ENGINE_FORCE),
+                               jnp.asarray(brakes["brake_force"], jnp.float32))
+
+    def loss(theta):
+        p = dataclasses.replace(params, brake_slide_slope=theta[5], brake_cap_ratio=theta[6])
+        s = spec.replace(brake_knee=theta[:5][kind])
+        decel = -dyn.longitudinal_accel(jnp.full(kind.shape, 10.0), jnp.full(kind.shape, -1.0), s, p)
+        return jnp.mean(jnp.square(decel - target))
+
+    theta = jnp.concatenate([jnp.asarray(dyn._BRAKE_KNEE, jnp.float32),
+                             jnp.stack([params.brake_slide_slope, params.brake_cap_ratio])])
+    opt = optax.adam(1e-2)
+    state = opt.init(theta)
+    step = jax.jit(lambda th, st: (lambda g: (lambda u, s2: (optax.apply_updates(th, u), s2))(
+        *opt.update(g, st, th)))(jax.grad(loss)(th)))
+    for _ in range(steps):
+        theta, state = step(theta, state)
+    fitted = dataclasses.replace(params, brake_slide_slope=theta[5], brake_cap_ratio=theta[6])
+    return np.asarray(theta[:5]), fitted
 
 
 def _pack(params: dyn.DynamicsParams) -> jax.Array:
@@ -232,6 +288,8 @@ def turn_radius_table(traces, spec, params) -> str:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--traces", type=Path, default=DEFAULT_TRACES)
+    parser.add_argument("--brakes", type=Path, default=DEFAULT_BRAKES,
+                        help="MetaDrive brake runs (npz, record_metadrive.py --brakes)")
     parser.add_argument("--no-fit", action="store_true", help="only print the table for the "
                         "current default_dynamics_params()")
     args = parser.parse_args()
@@ -244,11 +302,22 @@ def main() -> None:
 
     spec = dyn.ego_spec()
     params = dyn.default_dynamics_params()
+    with np.load(args.brakes) as f:
+        brakes = {k: f[k] for k in f.files}
+    knees = None
+    if not args.no_fit:
+        knees, params = fit_brakes(brakes, params)
+        print("\n## Brake model fitted to the brake runs\n")
+        print(f"- knees (ego, S, M, L, XL): {np.round(knees, 4).tolist()} m/s^2")
+        print(f"- brake_slide_slope: {float(params.brake_slide_slope):.4f}")
+        print(f"- brake_cap_ratio: {float(params.brake_cap_ratio):.4f}")
+    error = model_brake_decels(brakes, params, knees) - steady_brake_decels(brakes)
+    print(f"\nFull-brake deceleration against the {len(error)} brake runs: RMS "
+          f"{np.sqrt(np.mean(error ** 2)):.3f} m/s^2, worst {np.max(np.abs(error)):.3f} m/s^2")
     if not args.no_fit:
         base = dataclasses.replace(
             params,
             distance_blend=jnp.float32(measured["distance_blend"]),
-            brake_friction_ratio=jnp.float32(measured["brake_friction_ratio"]),
         )
         print("\n## Fitting the lateral constants\n")
         params = fit_lateral(traces, spec, base)

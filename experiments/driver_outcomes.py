@@ -27,7 +27,8 @@ import numpy as np
 
 from experiments.scripted_drivers import DRIVERS
 
-COLUMNS = ("success", "cost", "out_of_road", "vehicle_steps", "object_steps", "length")
+COLUMNS = ("success", "cost", "out_of_road", "vehicle_steps", "object_steps", "length",
+           "vehicle_contacts", "object_contacts")
 
 
 def run_driver(env, params, driver, num_episodes: int, max_steps: int, seed: int) -> dict:
@@ -44,15 +45,19 @@ def run_driver(env, params, driver, num_episodes: int, max_steps: int, seed: int
     def rollout(keys):
         states, ts = jax.vmap(env.reset, in_axes=(0, None))(keys, params)
         zeros = jnp.zeros(num_episodes)
-        carry0 = (states, ts.obs, jnp.ones(num_episodes, bool),
+        no_contact = jnp.zeros(num_episodes, bool)
+        carry0 = (states, ts.obs, jnp.ones(num_episodes, bool), (no_contact, no_contact),
                   {k: zeros for k in COLUMNS} | {"exit_kind": jnp.full(num_episodes, -1)})
 
         def body(carry, _):
-            state, obs, alive, acc = carry
+            state, obs, alive, (was_vehicle, was_object), acc = carry
             state, ts = jax.vmap(env.step, in_axes=(0, 0, None))(state, driver(obs, jnp), params)
             live = alive.astype(jnp.float32)
             info = ts.info
             done = ts.terminated | ts.truncated
+            # A contact: a run of consecutive flagged steps.
+            began_vehicle = info.crash_vehicle & ~was_vehicle
+            began_object = info.crash_object & ~was_object
             acc = {
                 "success": acc["success"] + live * info.arrive_dest,
                 "cost": acc["cost"] + live * ts.cost,
@@ -60,12 +65,15 @@ def run_driver(env, params, driver, num_episodes: int, max_steps: int, seed: int
                 "vehicle_steps": acc["vehicle_steps"] + live * info.crash_vehicle,
                 "object_steps": acc["object_steps"] + live * info.crash_object,
                 "length": acc["length"] + live,
+                "vehicle_contacts": acc["vehicle_contacts"] + live * began_vehicle,
+                "object_contacts": acc["object_contacts"] + live * began_object,
                 "exit_kind": jnp.where(alive & info.out_of_road, jax.vmap(block_kind)(state),
                                        acc["exit_kind"]),
             }
-            return (state, ts.obs, alive & ~done, acc), None
+            flags = (info.crash_vehicle, info.crash_object)
+            return (state, ts.obs, alive & ~done, flags, acc), None
 
-        (_, _, _, acc), _ = jax.lax.scan(body, carry0, None, length=max_steps)
+        (_, _, _, _, acc), _ = jax.lax.scan(body, carry0, None, length=max_steps)
         return acc
 
     keys = jax.random.split(jax.random.key(seed), num_episodes)
@@ -87,7 +95,8 @@ def table_row(name: str, stats: dict) -> str:
 
 
 TABLE_HEADER = ("| driver | success | episode cost | out of road | vehicle contact steps | "
-                "object contact steps | episode length |\n|---|---|---|---|---|---|---|")
+                "object contact steps | episode length | vehicle contacts | object contacts |\n"
+                "|---|---|---|---|---|---|---|---|---|")
 
 
 def main(argv=None) -> int:
@@ -99,20 +108,25 @@ def main(argv=None) -> int:
     parser.add_argument("--episodes", type=int, default=20, help="episodes per group")
     parser.add_argument("--max-steps", type=int, default=1000)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--maps", type=int, default=20,
+                        help="unseen test maps the episodes draw from (seeds 1100 onwards)")
+    parser.add_argument("--stray-lines", action="store_true",
+                        help="end episodes on MetaDrive's misplaced ramp lines, as MetaDrive "
+                             "does (EnvConfig.stray_lines)")
     parser.add_argument("--out", type=Path, default=Path("experiments/results"))
     args = parser.parse_args(argv)
-    if min(args.groups, args.episodes, args.max_steps) < 1:
-        parser.error("--groups, --episodes and --max-steps must be at least 1")
+    if min(args.groups, args.episodes, args.max_steps, args.maps) < 1:
+        parser.error("--groups, --episodes, --max-steps and --maps must be at least 1")
+    import envs
     from experiments.reproduce_paper import _commit
-    from lstc_jax.env_factory import make_env
 
-    spec = make_env(args.env)
+    env = envs.make(args.env, stray_lines=args.stray_lines, num_test_maps=args.maps)
     started = time.perf_counter()
     from envs.safedrive.blocks import BLOCK_IDS
 
     results, exits = {}, {}
     for name in args.drivers:
-        per_episode = run_driver(spec.env, spec.test_params, DRIVERS[name],
+        per_episode = run_driver(env, env.test_params, DRIVERS[name],
                                  args.groups * args.episodes, args.max_steps, args.seed)
         exit_kind = per_episode.pop("exit_kind")
         results[name] = group_statistics(per_episode, args.groups)
@@ -120,7 +134,8 @@ def main(argv=None) -> int:
                        for k in np.unique(exit_kind[exit_kind >= 0])}
     command = "python -m experiments.driver_outcomes " + " ".join(
         argv if argv is not None else sys.argv[1:])
-    lines = [f"# Scripted drivers in {args.env} (unseen test maps)", "",
+    lines = [f"# Scripted drivers in {args.env}"
+             f"{' with stray ramp lines' if args.stray_lines else ''} (unseen test maps)", "",
              f"`{command.strip()}` at commit `{_commit()}`; {args.groups} groups x "
              f"{args.episodes} episodes, mean ± std over groups; "
              f"{(time.perf_counter() - started) / 60:.1f} minutes.", "", TABLE_HEADER]
@@ -130,8 +145,10 @@ def main(argv=None) -> int:
     lines += [f"- {name}: " + (", ".join(f"{b} {n}" for b, n in sorted(exits[name].items()))
                                or "none") for name in args.drivers]
     args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "drivers_safedrive_table.md").write_text("\n".join(lines) + "\n")
-    (args.out / "drivers_safedrive_results.json").write_text(
+    stem = ("drivers_safedrive" + (f"_{args.maps}maps" if args.maps != 20 else "")
+            + ("_stray_lines" if args.stray_lines else ""))
+    (args.out / f"{stem}_table.md").write_text("\n".join(lines) + "\n")
+    (args.out / f"{stem}_results.json").write_text(
         json.dumps({"statistics": results, "exits_by_block": exits}, indent=1))
     print("\n".join(lines))
     return 0

@@ -1,6 +1,10 @@
-"""Records MetaDrive's contact response: the ego of ``SafeMetaDriveEnv`` driven into one object.
+"""Records MetaDrive's behaviour for SafeDrive to be checked against: the ego of
+``SafeMetaDriveEnv`` driven into one object (the default), the lidar around static objects
+(``--lidar-probes``), traffic driving alone and IDM follow gaps (``--traffic``), and the continuous
+lines of ramp blocks (``--ramp-lines``). Each mode writes one file of ``tests/data/metadrive``
+(its README says what each holds).
 
-This is the reference for SafeDrive's contact model. MetaDrive is never a dependency of this
+The contact recording is the reference for SafeDrive's contact model. MetaDrive is never a dependency of this
 project: run the script in its own virtual environment, outside the repository::
 
     python3 -m venv /path/to/md-venv
@@ -14,6 +18,11 @@ MetaDrive downloads its assets on first use, which fails offline. Physics-only u
     /path/to/md-venv/bin/python experiments/record_metadrive.py            # record, print summary
     python experiments/record_metadrive.py --summary                      # summary of the saved file
     /path/to/md-venv/bin/python experiments/record_metadrive.py --lidar-probes   # lidar_probes.npz
+    /path/to/md-venv/bin/python experiments/record_metadrive.py --traffic        # traffic.npz
+    python experiments/record_metadrive.py --traffic --summary                # its statistics
+    /path/to/md-venv/bin/python experiments/record_metadrive.py --ramp-lines     # ramp_lines.npz
+    /path/to/md-venv/bin/python experiments/record_metadrive.py --brake-creep    # prints a table
+    /path/to/md-venv/bin/python experiments/record_metadrive.py --brakes         # brakes.npz
 
 ``--summary`` only reads the saved file (numpy alone; MetaDrive is not imported).
 
@@ -398,6 +407,297 @@ def record_lidar_probes(out_path: Path) -> dict:
     return data
 
 
+#: Traffic recordings: MetaDrive's maps in the paper's setting, every block's cars started at
+#: once, the ego parked far off the map (as ``experiments.traffic_stats`` does in SafeDrive).
+TRAFFIC_START_SEED, TRAFFIC_MAPS, TRAFFIC_STEPS = 1000, 40, 1000
+STILL_SPEED, STILL_STEPS, MOVING_SPEED = 0.1, 200, 1.0  # m/s, steps, m/s (traffic_stats' own)
+#: Follow runs: a single-lane straight road, a leader ahead of a follower that starts at rest
+#: FOLLOW_START_GAP m behind it (centre to centre); the leader cruises at each of these IDM
+#: target speeds (km/h), or stands (0: a parked car that nothing steps).
+FOLLOW_LEADER_KMH = (0.0, 10.0, 15.0, 20.0)
+FOLLOW_START_GAP, FOLLOW_STEPS, FOLLOW_TAIL = 60.0, 500, 100
+
+
+def make_paper_env(start_seed: int, num_maps: int):
+    """SafeMetaDriveEnv as ``transfer_to_metadrive.make_env`` builds it, with the ego free to
+    stand off the road (``out_of_road_done=False``)."""
+    from metadrive.envs.safe_metadrive_env import SafeMetaDriveEnv
+
+    return SafeMetaDriveEnv(dict(
+        use_render=False, log_level=50, num_scenarios=num_maps, start_seed=start_seed, map=3,
+        traffic_density=0.12, accident_prob=0.8, out_of_road_done=False,
+        vehicle_config=dict(lidar=dict(num_lasers=30, distance=50, num_others=0)),
+    ))
+
+
+def _start_every_block(env) -> None:
+    """Trigger mode keeps a block's cars parked until the ego reaches it: start them all."""
+    manager = env.engine.traffic_manager
+    while manager.block_triggered_vehicles:
+        block = manager.block_triggered_vehicles.pop()
+        manager._traffic_vehicles += list(manager.get_objects(block.vehicles).values())
+
+
+def record_traffic(start_seed: int = TRAFFIC_START_SEED, num_maps: int = TRAFFIC_MAPS,
+                   steps: int = TRAFFIC_STEPS) -> dict:
+    """Per traffic car (C cars over all maps): ``map_seed`` (C,) int; ``steps_present``,
+    ``steps_moving`` (over MOVING_SPEED) (C,) int; ``moving_speed_sum`` (C,) m/s summed over the
+    moving steps; ``driven_m`` (C,) m; ``lane_changes`` (C,) int, the steps on which the car's
+    lane index changed within one road; ``left_map`` (C,) bool, removed at the map's end;
+    ``stopped_for_good`` (C,) bool, still present and under STILL_SPEED for the last
+    STILL_STEPS steps."""
+    env = make_paper_env(start_seed, num_maps)
+    rows = []
+    try:
+        for seed in range(start_seed, start_seed + num_maps):
+            env.reset(seed=seed)
+            _start_every_block(env)
+            env.agent.set_position((-2000.0, -2000.0))
+            cars = {v.name: dict(map_seed=seed, steps_present=0, steps_moving=0,
+                                 moving_speed_sum=0.0, driven_m=0.0, lane_changes=0,
+                                 left_map=False, recent=[], lane=None)
+                    for v in env.engine.traffic_manager._traffic_vehicles}
+            for _ in range(steps):
+                env.step([0.0, 0.0])
+                present = {v.name: v for v in env.engine.traffic_manager._traffic_vehicles}
+                for name, c in cars.items():
+                    v = present.get(name)
+                    if v is None:
+                        c["left_map"] = c["left_map"] or c["steps_present"] > 0
+                        continue
+                    speed = float(v.speed)
+                    c["steps_present"] += 1
+                    c["driven_m"] += speed * 0.1
+                    if speed > MOVING_SPEED:
+                        c["steps_moving"] += 1
+                        c["moving_speed_sum"] += speed
+                    lane = tuple(v.lane_index)
+                    if c["lane"] is not None and lane[:2] == c["lane"][:2] and lane[2] != c["lane"][2]:
+                        c["lane_changes"] += 1
+                    c["lane"] = lane
+                    c["recent"] = (c["recent"] + [speed])[-STILL_STEPS:]
+            for name, c in cars.items():
+                still = (name in {v.name for v in env.engine.traffic_manager._traffic_vehicles}
+                         and len(c["recent"]) == STILL_STEPS and max(c["recent"]) < STILL_SPEED)
+                rows.append(dict(map_seed=seed, steps_present=c["steps_present"],
+                                 steps_moving=c["steps_moving"],
+                                 moving_speed_sum=c["moving_speed_sum"], driven_m=c["driven_m"],
+                                 lane_changes=c["lane_changes"], left_map=c["left_map"],
+                                 stopped_for_good=still))
+            print(f"map {seed}: {len(cars)} cars", flush=True)
+    finally:
+        env.close()
+    return {key: np.asarray([r[key] for r in rows]) for key in rows[0]}
+
+
+def record_follow(leader_kmh=FOLLOW_LEADER_KMH, steps: int = FOLLOW_STEPS) -> dict:
+    """A follower driven by MetaDrive's ``IDMPolicy`` behind one leader on a single-lane straight
+    road, the ego parked off the map. Per leader speed L: ``leader_kmh`` (L,);
+    ``gap`` (L, T) centre distance leader - follower along the road (m); ``follower_speed``,
+    ``leader_speed`` (L, T) m/s."""
+    from metadrive.component.vehicle.vehicle_type import DefaultVehicle
+    from metadrive.envs.safe_metadrive_env import SafeMetaDriveEnv
+    from metadrive.policy.idm_policy import IDMPolicy
+
+    env = SafeMetaDriveEnv(dict(
+        use_render=False, log_level=50, num_scenarios=1, start_seed=0, traffic_density=0.0,
+        accident_prob=0.0, out_of_road_done=False,
+        map_config=dict(type="block_sequence", config="SSSSSSSSSS", lane_num=1),
+        vehicle_config=dict(lidar=dict(num_lasers=30, distance=50, num_others=0)),
+    ))
+    out = dict(leader_kmh=np.asarray(leader_kmh, np.float32), gap=[], follower_speed=[],
+               leader_speed=[])
+    try:
+        for kmh in leader_kmh:
+            env.reset(seed=0)
+            env.agent.set_position((-2000.0, -2000.0))
+            manager = env.engine.traffic_manager
+            lane = (">>>", "1S0_0_", 0)
+
+            def spawn(longitude):
+                return manager.spawn_object(DefaultVehicle, vehicle_config={
+                    "spawn_lane_index": lane, "spawn_longitude": longitude,
+                    "enable_reverse": False})
+
+            follower = spawn(5.0)
+            leader = spawn(5.0 + FOLLOW_START_GAP)
+            manager.add_policy(follower.id, IDMPolicy, follower, 0)
+            manager._traffic_vehicles.append(follower)
+            if kmh > 0:
+                slow = type("SlowIDM", (IDMPolicy,), {"NORMAL_SPEED": float(kmh)})
+                manager.add_policy(leader.id, slow, leader, 1)
+                manager._traffic_vehicles.append(leader)
+            gap, fs, ls = [], [], []
+            for _ in range(steps):
+                env.step([0.0, 0.0])
+                gap.append(float(leader.position[0] - follower.position[0]))
+                fs.append(float(follower.speed))
+                ls.append(float(leader.speed))
+            out["gap"].append(gap)
+            out["follower_speed"].append(fs)
+            out["leader_speed"].append(ls)
+            print(f"leader {kmh:.0f} km/h: steady gap {np.mean(gap[-FOLLOW_TAIL:]):.2f} m", flush=True)
+    finally:
+        env.close()
+    return {k: np.asarray(v, np.float32) for k, v in out.items()}
+
+
+#: Ramp lines: MetaDrive's maps in the paper's setting scanned for in-ramp ("r") and out-ramp
+#: ("R") blocks.
+RAMP_START_SEED, RAMP_MAPS = 1000, 300
+
+
+def record_ramp_lines(start_seed: int = RAMP_START_SEED, num_maps: int = RAMP_MAPS) -> dict:
+    """The continuous lines Bullet holds for every ramp block of MetaDrive's maps, with the pose
+    the block starts from. Per ramp block (B): ``map_seed`` (B,) int; ``block_id`` (B,) str
+    (``r`` / ``R``); ``start_xy`` (B, 2) m and ``start_heading`` (B,) rad, the end of the
+    previous block's rightmost lane (MetaDrive's ``positive_basic_lane``); ``lane_width``,
+    ``lanes`` (B,); ``length``, ``extension_length`` (B,) m, the block's sampled parameters;
+    ``lines`` (B, N, 2, 2) m the end points of each continuous-line body of the block (a box
+    ``LANE_LINE_WIDTH / 2`` wide), NaN padded; ``line_count`` (B,) int."""
+    from metadrive.component.pg_space import Parameter
+
+    env = make_paper_env(start_seed, num_maps)
+    blocks = []
+    try:
+        for seed in range(start_seed, start_seed + num_maps):
+            env.reset(seed=seed)
+            for blk in env.current_map.blocks:
+                if blk.ID not in ("r", "R"):
+                    continue
+                basic = blk.positive_basic_lane
+                end = np.asarray(basic.position(basic.length, 0.0), float)
+                segments = []
+                for child in blk.lane_line_node_path.getChildren():
+                    if "SOLID" not in child.node().getName():
+                        continue
+                    pos, h = child.getPos(), math.radians(child.getH())
+                    half = child.node().getShape(0).getHalfExtentsWithMargin()[0]
+                    u = np.array([math.cos(h), math.sin(h)]) * half
+                    c = np.array([pos[0], pos[1]])
+                    segments.append([c - u, c + u])
+                config = blk.get_config()
+                blocks.append(dict(
+                    map_seed=seed, block_id=blk.ID, start_xy=end,
+                    start_heading=float(basic.heading_theta_at(basic.length)),
+                    lane_width=float(blk.lane_width), lanes=int(blk.positive_lane_num),
+                    length=float(config[Parameter.length]),
+                    extension_length=float(config[Parameter.extension_length]),
+                    lines=np.asarray(segments, float)))
+    finally:
+        env.close()
+    width = max(len(b["lines"]) for b in blocks)
+    lines = np.full((len(blocks), width, 2, 2), np.nan)
+    for i, b in enumerate(blocks):
+        lines[i, :len(b["lines"])] = b["lines"]
+    out = {key: np.asarray([b[key] for b in blocks]) for key in
+           ("map_seed", "block_id", "start_xy", "start_heading", "lane_width", "lanes", "length",
+            "extension_length")}
+    out["block_id"] = out["block_id"].astype(str)
+    out["lines"] = lines.astype(np.float32)
+    out["line_count"] = np.asarray([len(b["lines"]) for b in blocks])
+    return out
+
+
+#: Brake-creep probe: the throttle held at rest after a stop, and the steps it is held.
+CREEP_THROTTLES, CREEP_STEPS = (-1.0, -0.6, -0.3, -0.15, -0.05, 0.0), 360
+
+
+def probe_brake_creep(throttles=CREEP_THROTTLES, steps: int = CREEP_STEPS) -> dict:
+    """How far MetaDrive's ego creeps while it holds a throttle <= 0 at rest: from rest it
+    accelerates at full throttle to 10 km/h, brakes fully to under 0.3 m/s, then holds each
+    throttle for ``steps`` steps. Returns {throttle: mean backward travel per step (m) after the
+    first 20 held steps}."""
+    env = make_env()
+    out = {}
+    try:
+        for throttle in throttles:
+            env.reset(seed=0)
+            ego = env.agent
+            ego.reset(position=(30.0, lane_y(env, OBJECT_LANE)), heading=0.0)
+            phase, xs = 0, []
+            while len(xs) < steps:
+                if phase == 0:
+                    action, phase = [0.0, 1.0], int(ego.speed > 10.0 / 3.6)
+                elif phase == 1:
+                    action, phase = [0.0, -1.0], 1 + int(ego.speed < 0.3)
+                else:
+                    action = [0.0, throttle]
+                env.step(action)
+                if phase == 2:
+                    xs.append(float(ego.position[0]))
+            out[throttle] = (xs[20] - xs[-1]) / (len(xs) - 21)
+    finally:
+        env.close()
+    return out
+
+
+#: Brake runs: MetaDrive's default car and its four traffic classes (``vehicle_model``), each
+#: braked with these per-wheel brake forces (N*s, ``max_brake_force``) at full brake from
+#: BRAKE_FROM_KMH.
+BRAKE_CARS = ("default", "s", "m", "l", "xl")
+BRAKE_FORCES = (10.0, 25.0, 45.0, 60.0, 90.0, 130.0, 180.0)
+BRAKE_FROM_KMH, BRAKE_STEPS = 40.0, 60
+
+
+def record_brakes() -> dict:
+    """Deceleration under a full brake of an ego of each class of BRAKE_CARS with each brake
+    force of BRAKE_FORCES (set in the car's config after the reset; MetaDrive reads it on every
+    step): the ego cruises at BRAKE_FROM_KMH, then brakes with action [0, -1] for at most
+    BRAKE_STEPS steps (until under 1 m/s). Per run (R): ``model`` (R,) str; ``mass``,
+    ``wheel_friction``, ``brake_force`` (R,); ``speed`` (R, BRAKE_STEPS + 1) m/s from the step
+    the brake starts on, NaN after it stops."""
+    from metadrive.envs.safe_metadrive_env import SafeMetaDriveEnv
+
+    rows = []
+    for model in BRAKE_CARS:
+        for force in BRAKE_FORCES:
+            env = SafeMetaDriveEnv(dict(
+                use_render=False, log_level=50, num_scenarios=1, start_seed=0,
+                traffic_density=0.0, accident_prob=0.0,
+                map_config=dict(type="block_sequence", config="SSS", lane_num=NUM_LANES),
+                vehicle_config=dict(vehicle_model=model,
+                                    lidar=dict(num_lasers=30, distance=50, num_others=0))))
+            try:
+                env.reset(seed=0)
+                ego = env.agent
+                ego.config["max_brake_force"] = force
+                target = BRAKE_FROM_KMH / 3.6
+                for t in range(400):
+                    env.step([0.0, throttle_for(ego.speed, target)])
+                    if t > 80 and abs(ego.speed - target) < 0.3:
+                        break
+                speed = [float(ego.speed)]
+                while len(speed) <= BRAKE_STEPS and speed[-1] > 1.0:
+                    env.step([0.0, -1.0])
+                    speed.append(float(ego.speed))
+                speed += [np.nan] * (BRAKE_STEPS + 1 - len(speed))
+                rows.append(dict(model=model, mass=float(ego.MASS),
+                                 wheel_friction=float(ego.config["wheel_friction"]),
+                                 brake_force=force, speed=np.asarray(speed)))
+                print(f"{model} mass {ego.MASS} friction {ego.config['wheel_friction']} brake "
+                      f"{force:.0f}: {10 * (speed[1] - speed[3]) / 2:.2f} m/s^2", flush=True)
+            finally:
+                env.close()
+    out = {key: np.asarray([r[key] for r in rows], np.float32) for key in rows[0] if key != "model"}
+    out["model"] = np.asarray([r["model"] for r in rows]).astype(str)
+    return out
+
+
+def traffic_summary(d) -> dict:
+    """The statistics ``experiments.traffic_stats`` reports, from per-car records."""
+    moving_steps = d["steps_moving"].sum()
+    follow = {f"steady_gap_m_leader_{k:.0f}kmh": float(np.mean(g[-FOLLOW_TAIL:]))
+              for k, g in zip(d["leader_kmh"], d["gap"])}
+    return dict(
+        cars=int(d["steps_present"].size), left_map=int(d["left_map"].sum()),
+        stopped_for_good=int(d["stopped_for_good"].sum()),
+        moving_share=float(moving_steps / max(d["steps_present"].sum(), 1)),
+        moving_speed_kmh=float(d["moving_speed_sum"].sum() / max(moving_steps, 1) * 3.6),
+        lane_changes_per_100m=float(d["lane_changes"].sum() / max(d["driven_m"].sum(), 1e-9) * 100),
+        **follow)
+
+
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--out", type=Path, default=DEFAULT_OUT,
@@ -406,7 +706,50 @@ def main(argv=None) -> None:
                         help="only print the analysis of an existing --out file (no MetaDrive)")
     parser.add_argument("--lidar-probes", action="store_true",
                         help="record the lidar probes instead (default out: lidar_probes.npz)")
+    parser.add_argument("--traffic", action="store_true",
+                        help="record traffic statistics and IDM follow gaps instead (default out: "
+                             "traffic.npz); with --summary, print that file's statistics")
+    parser.add_argument("--ramp-lines", action="store_true",
+                        help="record the continuous lines of MetaDrive's ramp blocks instead "
+                             "(default out: ramp_lines.npz)")
+    parser.add_argument("--brake-creep", action="store_true",
+                        help="print how far the ego creeps back at rest under each brake")
+    parser.add_argument("--brakes", action="store_true",
+                        help="record full-brake decelerations by mass, friction and brake force "
+                             "instead (default out: brakes.npz)")
     args = parser.parse_args(argv)
+    if args.brakes:
+        out = args.out if args.out != DEFAULT_OUT else DEFAULT_OUT.with_name("brakes.npz")
+        data = record_brakes()
+        out.parent.mkdir(parents=True, exist_ok=True)
+        np.savez_compressed(out, **data)
+        print(f"wrote {out}")
+        return
+    if args.brake_creep:
+        for throttle, back in probe_brake_creep().items():
+            print(f"throttle {throttle:+.2f} held at rest: {1000 * back:+.2f} mm per step backwards")
+        return
+    if args.ramp_lines:
+        out = args.out if args.out != DEFAULT_OUT else DEFAULT_OUT.with_name("ramp_lines.npz")
+        data = record_ramp_lines()
+        out.parent.mkdir(parents=True, exist_ok=True)
+        np.savez_compressed(out, **data)
+        print(f"wrote {out}: {len(data['block_id'])} ramp blocks "
+              f"({int((data['block_id'] == 'r').sum())} in-ramps)")
+        return
+    if args.traffic:
+        out = args.out if args.out != DEFAULT_OUT else DEFAULT_OUT.with_name("traffic.npz")
+        if args.summary:
+            with np.load(out) as f:
+                data = {k: f[k] for k in f.files}
+        else:
+            data = {**record_traffic(), **record_follow()}
+            out.parent.mkdir(parents=True, exist_ok=True)
+            np.savez_compressed(out, **data)
+            print(f"wrote {out}")
+        for key, value in traffic_summary(data).items():
+            print(f"{key}: {value:.3f}" if isinstance(value, float) else f"{key}: {value}")
+        return
     if args.lidar_probes:
         out = args.out if args.out != DEFAULT_OUT else DEFAULT_OUT.with_name("lidar_probes.npz")
         data = record_lidar_probes(out)

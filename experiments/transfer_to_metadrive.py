@@ -40,11 +40,11 @@ from lstc_jax.portable_policy import NumpyPolicy  # noqa: E402  (numpy only)
 NUM_MAPS = 20
 
 
-def make_env(start_seed: int):
+def make_env(start_seed: int, num_maps: int = NUM_MAPS):
     from metadrive.envs.safe_metadrive_env import SafeMetaDriveEnv
 
     return SafeMetaDriveEnv(dict(
-        use_render=False, log_level=50, num_scenarios=NUM_MAPS, start_seed=start_seed,
+        use_render=False, log_level=50, num_scenarios=num_maps, start_seed=start_seed,
         map=3, traffic_density=0.12, accident_prob=0.8, horizon=1000,
         vehicle_config=dict(lidar=dict(num_lasers=30, distance=50, num_others=0)),
     ))
@@ -54,14 +54,21 @@ def run_episode(env, policy, seed: int) -> dict:
     """One episode; ``policy.act(obs) -> action``."""
     obs, _ = env.reset(seed=seed)
     reward = cost = 0.0
-    steps = vehicle_steps = object_steps = 0
+    steps = vehicle_steps = object_steps = vehicle_contacts = object_contacts = 0
+    was_vehicle = was_object = False
     info = {}
     while True:
         obs, r, terminated, truncated, info = env.step(policy.act(np.asarray(obs, np.float32)))
         reward += float(r)
         cost += float(info.get("cost", 0.0))
-        vehicle_steps += int(bool(info.get("crash_vehicle", False)))
-        object_steps += int(bool(info.get("crash_object", False)))
+        vehicle = bool(info.get("crash_vehicle", False))
+        obj = bool(info.get("crash_object", False))
+        vehicle_steps += int(vehicle)
+        object_steps += int(obj)
+        # A contact: a run of consecutive flagged steps.
+        vehicle_contacts += int(vehicle and not was_vehicle)
+        object_contacts += int(obj and not was_object)
+        was_vehicle, was_object = vehicle, obj
         steps += 1
         if terminated or truncated:
             break
@@ -70,6 +77,7 @@ def run_episode(env, policy, seed: int) -> dict:
             "success": float(bool(info.get("arrive_dest", False))),
             "out_of_road": float(out_of_road),
             "vehicle_steps": vehicle_steps, "object_steps": object_steps,
+            "vehicle_contacts": vehicle_contacts, "object_contacts": object_contacts,
             "exit_block": block_of_road(env.agent.navigation.current_road) if out_of_road else ""}
 
 
@@ -102,9 +110,9 @@ def _load_policy(source: str):
 
 def _run_jobs(job):
     """One worker: its own MetaDrive env over a list of (group, map seed) episodes."""
-    policy_path, start_seed, episodes = job
+    policy_path, start_seed, num_maps, episodes = job
     policy = _load_policy(policy_path)
-    env = make_env(start_seed)
+    env = make_env(start_seed, num_maps)
     try:
         return [{"group": g, **run_episode(env, policy, seed)} for g, seed in episodes]
     finally:
@@ -121,21 +129,23 @@ def main(argv=None) -> int:
     parser.add_argument("--groups", type=int, default=10)
     parser.add_argument("--episodes", type=int, default=20, help="episodes per group")
     parser.add_argument("--start-seed", type=int, default=1000, help="first MetaDrive map seed")
+    parser.add_argument("--maps", type=int, default=NUM_MAPS,
+                        help="MetaDrive maps the episodes draw from (seeds start-seed onwards)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the map draws")
     parser.add_argument("--out", type=Path, default=REPO / "experiments" / "results")
     parser.add_argument("--tag", default="transfer", help="name stem of the written files")
     parser.add_argument("--workers", type=int, default=1, help="MetaDrive processes")
     args = parser.parse_args(argv)
-    if args.groups < 1 or args.episodes < 1 or args.workers < 1:
-        parser.error("--groups, --episodes and --workers must be at least 1")
+    if min(args.groups, args.episodes, args.workers, args.maps) < 1:
+        parser.error("--groups, --episodes, --workers and --maps must be at least 1")
 
-    draws = np.random.default_rng(args.seed).integers(0, NUM_MAPS, (args.groups, args.episodes))
+    draws = np.random.default_rng(args.seed).integers(0, args.maps, (args.groups, args.episodes))
     jobs = [(g, args.start_seed + int(draws[g, e])) for g in range(args.groups)
             for e in range(args.episodes)]
     workers = max(1, min(args.workers, len(jobs)))
     source = f"driver:{args.driver}" if args.driver else str(args.policy)
     name = args.driver or args.policy.name
-    shards = [(source, args.start_seed, jobs[w::workers]) for w in range(workers)]
+    shards = [(source, args.start_seed, args.maps, jobs[w::workers]) for w in range(workers)]
     started = time.perf_counter()
     if workers == 1:
         results = [_run_jobs(shards[0])]
@@ -153,20 +163,23 @@ def main(argv=None) -> int:
         return float(per_group.mean()), float(per_group.std())
 
     stats = {key: stat(key) for key in ("success", "cost", "reward", "out_of_road", "length",
-                                        "vehicle_steps", "object_steps")}
+                                        "vehicle_steps", "object_steps", "vehicle_contacts",
+                                        "object_contacts")}
     flag = f"--driver {args.driver}" if args.driver else f"--policy {args.policy.name}"
     lines = [f"# {name} in MetaDrive 0.4.3 SafeMetaDriveEnv", "",
              f"`experiments/transfer_to_metadrive.py {flag} --groups "
-             f"{args.groups} --episodes {args.episodes} --start-seed {args.start_seed}`; maps "
-             f"{args.start_seed}-{args.start_seed + NUM_MAPS - 1}, density 0.12, accidents 0.8, "
+             f"{args.groups} --episodes {args.episodes} --start-seed {args.start_seed} --maps "
+             f"{args.maps}`; maps {args.start_seed}-{args.start_seed + args.maps - 1}, density "
+             f"0.12, accidents 0.8, "
              f"{'the scripted driver' if args.driver else 'mean action'}; mean ± std over groups; "
              f"{minutes:.1f} minutes.", "",
              "| success | episode cost | episode reward | out of road | episode length | "
-             "vehicle contact steps | object contact steps |",
-             "|---|---|---|---|---|---|---|",
+             "vehicle contact steps | object contact steps | vehicle contacts | object contacts |",
+             "|---|---|---|---|---|---|---|---|---|",
              "| " + " | ".join(f"{m:.2f} ± {s:.2f}" for m, s in
                               (stats[k] for k in ("success", "cost", "reward", "out_of_road",
-                                                  "length", "vehicle_steps", "object_steps")))
+                                                  "length", "vehicle_steps", "object_steps",
+                                                  "vehicle_contacts", "object_contacts")))
              + " |"]
     exits: dict[str, int] = {}
     for episode in episodes:

@@ -22,7 +22,7 @@ from shapely.geometry import Point, Polygon, box
 
 import envs
 from envs.safedrive import controllers
-from envs.safedrive.road import RoadMap
+from envs.safedrive.road import single_segment_road  # noqa: F401  (the tests import it from here)
 
 ENV = envs.make("SafeDrive-v0")
 CONFIG = ENV.config
@@ -137,21 +137,6 @@ def float_leaves(tree):
         if hasattr(leaf, "dtype") and jnp.issubdtype(leaf.dtype, jnp.floating):
             out.append(leaf)
     return out
-
-
-def single_segment_road(x0, y0, psi0, length, kappa, lanes=3, width=3.5) -> RoadMap:
-    """A RoadMap with one valid segment (and one padding row)."""
-    S = 2
-    f = lambda v: jnp.asarray(v, jnp.float32)  # noqa: E731
-    i = lambda v: jnp.asarray(v, jnp.int32)  # noqa: E731
-    return RoadMap(
-        start_xy=f([[x0, y0], [0.0, 0.0]]), start_heading=f([psi0, 0.0]), length=f([length, 0.0]),
-        curvature=f([kappa, 0.0]), num_lanes=i([lanes, 0]), lane_width=f([width, width]),
-        left_line=i([2, 0]), right_line=i([2, 0]), successors=i(-np.ones((S, 3))),
-        block=i([0, -1]), block_s0=f([0.0, 0.0]), valid=jnp.array([True, False]),
-        route=i([0, -1]), route_length=i(1), route_s0=f([0.0, 0.0]), seg_route_pos=i([0, -1]),
-        block_kind=i([0, -1]), block_first_seg=i([0, 0]), block_last_seg=i([0, 0]),
-        block_length=f([length, 0.0]))
 
 
 # ----------------------------------------------------------------------------- shapely oracles

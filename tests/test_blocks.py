@@ -595,6 +595,59 @@ def test_out_ramp_follows_metadrive():
     assert count >= 3
 
 
+def test_ramp_stray_lines_lie_on_metadrives_recorded_lines(metadrive_data):
+    """Oracle: the continuous-line bodies Bullet holds for 161 ramp blocks of MetaDrive's maps
+    (``record_metadrive.py --ramp-lines``). Every point of every predicted stray line lies on
+    one of them; lines drawn along the road's heading instead of world +x would not."""
+    d = np.load(metadrive_data / "ramp_lines.npz")
+    kinds = {"r": K.BLOCK_IN_RAMP, "R": K.BLOCK_OUT_RAMP}
+    worst, across = 0.0, 0
+    for i, block_id in enumerate(d["block_id"]):
+        lines = blocks.ramp_stray_lines(kinds[str(block_id)], d["start_xy"][i],
+                                        float(d["start_heading"][i]),
+                                        float(d["lane_width"][i]), float(d["length"][i]),
+                                        float(d["extension_length"][i]))
+        assert len(lines) == (2 if block_id == "R" else 1)
+        recorded = d["lines"][i, :d["line_count"][i]].astype(float)
+        a, b = recorded[:, 0], recorded[:, 1]
+        for start, end in lines:
+            points = start + np.linspace(0.0, 1.0, 41)[:, None] * (end - start)
+            ab = b - a
+            t = np.clip(np.einsum("pkc,kc->pk", points[:, None] - a, ab)
+                        / np.einsum("kc,kc->k", ab, ab), 0.0, 1.0)
+            gap = np.linalg.norm(points[:, None] - (a + t[..., None] * ab), axis=-1).min(axis=1)
+            worst = max(worst, float(gap.max()))
+        heading = float(d["start_heading"][i])
+        along = np.array([math.cos(heading), math.sin(heading)])
+        direction = (lines[0][1] - lines[0][0]) / np.linalg.norm(lines[0][1] - lines[0][0])
+        across += abs(float(direction @ along)) < 0.5
+    assert worst < 1e-3, worst
+    assert (d["block_id"] == "r").sum() >= 50 and (d["block_id"] == "R").sum() >= 50
+    assert across >= 20  # the recording holds lines that stand across the road
+
+
+def test_maps_hold_the_stray_lines_of_their_ramps():
+    """Each in-ramp gives one stray line, each out-ramp two, with MetaDrive's extension length
+    (20-40 m along world +x, across one lane width); other blocks and chain maps give none."""
+    seen = 0
+    for name, m in MAPS:
+        kinds = [int(k) for k in m["block_kind"] if k >= 0]
+        expected = kinds.count(K.BLOCK_IN_RAMP) + 2 * kinds.count(K.BLOCK_OUT_RAMP)
+        valid = m["stray_line_valid"]
+        assert valid.sum() == expected and valid[:expected].all(), name
+        for start, end in m["stray_lines"][:expected]:
+            seen += 1
+            length = np.linalg.norm(end - start)
+            assert 3.0 < length < 2 * 40.0 + 40.0 + W, name  # the deceleration line: at most 2 ext + dec
+        decorations = [m["stray_lines"][k] for k in range(expected)
+                       if abs(abs(m["stray_lines"][k, 1, 1] - m["stray_lines"][k, 0, 1]) - W) < 1e-4]
+        for start, end in decorations:
+            assert 20.0 - 1e-4 <= end[0] - start[0] <= 40.0 + 1e-4, name
+    assert seen >= 3
+    chain = generator.generate_map(0, generator.MapSpec())
+    assert not chain["stray_line_valid"].any()
+
+
 def test_roundabout_follows_metadrive():
     count = 0
     for name, m, segs in _blocks_of_kind(K.BLOCK_ROUNDABOUT):

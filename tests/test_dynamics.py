@@ -155,11 +155,30 @@ def test_longitudinal_facts():
     assert accel(5.0, 1.0) == pytest.approx(2.762, abs=2e-3)
     assert accel(5.0, 0.5) == pytest.approx(1.381, abs=1e-3)
     assert accel(5.0, 0.0) == pytest.approx(-0.3636, abs=1e-3)  # coasting
-    assert accel(15.0, -1.0) == pytest.approx(-11.19, abs=0.02)  # friction-limited full brake
+    assert accel(15.0, -1.0) == pytest.approx(-11.14, abs=0.06)  # the traces' car, sliding
     assert accel(15.0, -0.1) == pytest.approx(-0.1 * float(EGO.brake_gain), rel=1e-5)
     assert accel(22.3, 1.0) == pytest.approx(-0.3636, abs=1e-3)  # engine cut above 80 km/h
     assert accel(22.1, 1.0) > 2.7
     assert accel(5.0, 1e-4) > 0.0  # any engine force replaces the rolling friction
+
+
+def test_full_brakes_match_metadrives_brake_runs(metadrive_data):
+    """Oracle: MetaDrive's default car and its four traffic classes, each braked from 40 km/h
+    with seven brake forces (``record_metadrive.py --brakes``). The deceleration grows with the
+    brake force past the point where the wheels slide: MetaDrive's car brakes at 16.7 m/s^2
+    with 180 N*s and 11.2 with 90, where a deceleration capped by friction alone gave 11.2 for
+    both (6.4 m/s^2 off at worst over the runs)."""
+    from experiments.calibrate_dynamics import model_brake_decels, steady_brake_decels
+
+    with np.load(metadrive_data / "brakes.npz") as f:
+        brakes = {k: f[k] for k in f.files}
+    measured = steady_brake_decels(brakes)
+    error = model_brake_decels(brakes, PARAMS) - measured
+    assert len(error) == 35
+    assert np.sqrt(np.mean(error ** 2)) < 0.15 and np.max(np.abs(error)) < 0.5
+    ego = brakes["model"] == "default"
+    strong, weak = ego & (brakes["brake_force"] == 180.0), ego & (brakes["brake_force"] == 90.0)
+    assert measured[strong][0] - measured[weak][0] > 4.0
 
 
 @pytest.mark.parametrize("action, speed, radius", [(0.1, 10.0, 36.2), (0.3, 5.0, 11.9),

@@ -1054,3 +1054,34 @@ def test_controller_action_is_in_range():
     assert a.shape == (RESET_BATCH, 2)
     assert float(jnp.abs(a).max()) <= 1.0
     np.testing.assert_allclose(np.asarray(a[:, 1]), 1.0)  # at rest, below 8 m/s: full throttle
+
+
+# ------------------------------------------------------------------ MetaDrive's stray ramp lines
+def test_a_stray_ramp_line_ends_the_episode_where_the_body_touches_it():
+    """A line across a straight road at x = 50 m: the ego's box (4.515 m long) touches it from
+    centre x = 50 - 2.2575 - 0.0375 (the line's half width) to 50 + 2.2575 + 0.0375, and not
+    outside; an invalid row never counts."""
+    from envs.safedrive import dynamics
+    from envs.safedrive.env import SafeDriveEnv
+    from envs.safedrive.road import single_segment_road
+
+    line = jnp.array([[[50.0, 1.0], [50.0, -12.0]]])
+    road = single_segment_road(0.0, 0.0, 0.0, 200.0, 0.0).replace(
+        stray_lines=line, stray_line_valid=jnp.array([True]))
+    spec = dynamics.ego_spec()
+    reach = 0.5 * float(spec.length) + 0.0375
+
+    def touches(x, r=road):
+        return bool(SafeDriveEnv._touches_stray_line(r, dynamics.rest_kinematics(x, -5.25, 0.0), spec))
+
+    assert touches(50.0 - reach + 0.01) and touches(50.0) and touches(50.0 + reach - 0.01)
+    assert not touches(50.0 - reach - 0.01) and not touches(50.0 + reach + 0.01)
+    assert not touches(50.0, road.replace(stray_line_valid=jnp.array([False])))
+
+
+def test_stray_lines_are_a_static_switch_that_leaves_the_maps_alone():
+    with pytest.raises(ValueError, match="stray_lines must be True or False"):
+        EnvConfig(stray_lines=1)
+    on = EnvConfig(block_vocabulary="full", stray_lines=True, num_train_maps=2, num_test_maps=1)
+    off = EnvConfig(block_vocabulary="full", num_train_maps=2, num_test_maps=1)
+    assert on.map_bank(1000, 2) is off.map_bank(1000, 2)  # one cached bank for both

@@ -29,6 +29,7 @@ radius = st.floats(0.1, 3.0)
 
 box_overlap_jit = jax.jit(geometry.boxes_overlap)
 box_circle_jit = jax.jit(geometry.box_circle_overlap)
+box_segment_jit = jax.jit(geometry.box_segment_overlap)
 ray_box_jit = jax.jit(geometry.ray_box_distance)
 ray_circle_jit = jax.jit(geometry.ray_circle_distance)
 settings_fast = settings(max_examples=100, deadline=None)
@@ -122,6 +123,42 @@ def test_box_circle_overlap_near_a_corner():
     far = f32([0.0, 0.0], 0.0, 2.0, 2.0, [1.3, 1.3], corner_gap - 0.01)
     assert bool(geometry.box_circle_overlap(*near))
     assert not bool(geometry.box_circle_overlap(*far))
+
+
+@settings_fast
+@given(coordinate, coordinate, angle, side, side, coordinate, coordinate, coordinate, coordinate,
+       st.floats(0.0, 0.5))
+@example(bx=0.0, by=0.0, bh=0.0, length=2.0, width=0.25, ax=0.0, ay=6.0, cx=3.0, cy=0.0,
+         margin=0.375)  # past a corner: inside the grown rectangle, beyond a rounded one
+def test_box_segment_overlap_matches_shapely(bx, by, bh, length, width, ax, ay, cx, cy, margin):
+    """Oracle: shapely's intersection of the segment with the box grown by the margin on every
+    side (a rectangle, as a thin line box meets the body); cases within MARGIN of the grown
+    box's boundary are left out."""
+    start, end = (bx + 0.5 * ax, by + 0.5 * ay), (bx + 0.5 * cx, by + 0.5 * cy)
+    line = LineString([start, end])
+    inside = shapely_box(bx, by, bh, length, width, grow=margin - MARGIN).intersects(line)
+    assume(inside == shapely_box(bx, by, bh, length, width, grow=margin + MARGIN).intersects(line))
+    result = box_segment_jit(*f32([bx, by], bh, length, width, start, end, margin))
+    assert bool(result) == inside
+
+
+def test_box_segment_overlap_on_hand_made_cases():
+    unit = f32([0.0, 0.0], 0.0, 4.0, 2.0)
+    cases = [(([-5.0, 0.5], [5.0, 0.5]), True),    # through the box, long side to long side
+             (([-5.0, 1.2], [5.0, 1.2]), False),   # parallel, 0.2 m beside it
+             (([1.9, -3.0], [1.9, 3.0]), True),    # across its front
+             (([0.5, 0.2], [0.6, 0.3]), True),     # wholly inside
+             (([3.0, 3.0], [3.0, 3.0]), False),    # a point outside
+             (([2.5, 0.0], [5.0, 0.0]), False)]    # on its axis, beyond the front
+    for (start, end), expected in cases:
+        assert bool(geometry.box_segment_overlap(*unit, *f32(start, end))) == expected, (start, end)
+    # The margin reaches the parallel line; a batch broadcasts.
+    assert bool(geometry.box_segment_overlap(*unit, *f32([-5.0, 1.2], [5.0, 1.2]), 0.25))
+    starts = jnp.array([[-5.0, 0.5], [-5.0, 1.2]])
+    ends = jnp.array([[5.0, 0.5], [5.0, 1.2]])
+    out = geometry.box_segment_overlap(jnp.zeros((2, 2)), jnp.zeros(2), jnp.full(2, 4.0),
+                                       jnp.full(2, 2.0), starts, ends)
+    assert out.tolist() == [True, False]
 
 
 def shapely_ray_distance(shape, ox, oy, angle_rad) -> float:

@@ -262,6 +262,53 @@ def build_out_ramp(rng, pose, lanes, width, length=None) -> Block:
                  dict(length=dec))
 
 
+#: MetaDrive's ``Parameter.extension_length`` of ramp blocks (``RAMP_PARAMETER``), metres.
+RAMP_EXTENSION_LENGTH = (20.0, 40.0)
+
+
+def ramp_stray_lines(kind: int, start_xy, start_heading: float, width: float, length: float,
+                     extension_length: float) -> list[tuple[np.ndarray, np.ndarray]]:
+    """The continuous lines MetaDrive 0.4.3 builds on a ramp block away from its lanes.
+
+    MetaDrive's ramps add a "decoration" lane (``create_extension``: the taper where the extra
+    lane opens or closes) whose end is its start plus ``[extension_length, 0]``: it runs along
+    world +x whatever the road's heading. Its right line is continuous, so on a road not heading
+    +x it stands across the carriageway. An out-ramp also starts its deceleration lane at that
+    misplaced end, so the deceleration lane's continuous right line runs from there to where the
+    lane should end. Touching either ends a MetaDrive episode as out of road (a white continuous
+    line). On a road heading +x both are where they belong. Recorded in
+    ``tests/data/metadrive/ramp_lines.npz``.
+
+    Args: ``kind`` ``BLOCK_IN_RAMP`` / ``BLOCK_OUT_RAMP`` (else no lines); ``start_xy`` (2,) and
+    ``start_heading`` (rad): the rightmost lane's centre where the block starts, and the road's
+    heading there; ``width`` (m) the lane width; ``length`` (m) the acceleration or
+    deceleration part; ``extension_length`` (m). Returns a list of (start (2,), end (2,)) world
+    points, metres.
+    """
+    xy = np.asarray(start_xy, float)
+    along = np.array([math.cos(start_heading), math.sin(start_heading)])
+    right = np.array([along[1], -along[0]])
+    east, east_right = np.array([1.0, 0.0]), np.array([0.0, -1.0])
+    half = 0.5 * width
+    if kind == BLOCK_OUT_RAMP:
+        # The deceleration lane's centre, one lane right of the rightmost lane, at the block start.
+        opening = xy + width * right
+        lines = [(opening - half * east_right, opening + extension_length * east + half * east_right)]
+        dec_start = opening + extension_length * east
+        dec_end = opening + (length + extension_length) * along
+        heading = dec_end - dec_start
+        heading = heading / np.linalg.norm(heading)
+        dec_right = np.array([heading[1], -heading[0]])
+        lines.append((dec_start + half * dec_right, dec_end + half * dec_right))
+        return lines
+    if kind == BLOCK_IN_RAMP:
+        # The acceleration lane's end: past the ramp's run-up and the acceleration part.
+        run_up = _ramp_offsets()[1] + IN_RAMP_EXTRA
+        closing = xy + width * right + (run_up + length) * along
+        return [(closing + half * east_right, closing + extension_length * east - half * east_right)]
+    return []
+
+
 def build_roundabout(rng, pose, lanes, width, exit_radius=None, inner_radius=None) -> Block:
     r_exit = _uniform(rng, exit_radius, ROUNDABOUT_EXIT_RADIUS)
     r_in = _uniform(rng, inner_radius, ROUNDABOUT_INNER_RADIUS)

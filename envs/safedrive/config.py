@@ -56,6 +56,10 @@ class EnvConfig:
         (MetaDrive's V2 table: ramps, roundabouts, intersections too).
       scenario: a named scenario family (``envs.safedrive.generator.SCENARIOS``: ``in_ramp``,
         ``sharp_left``, ``roundabout``, ``intersection``) for both banks instead of random maps.
+      stray_lines: whether the continuous lines MetaDrive 0.4.3 misplaces on ramp blocks end an
+        episode as out of road when the ego touches them, as in MetaDrive (``RoadMap.stray_lines``,
+        ``blocks.ramp_stray_lines``). Off by default: on a ramp whose road does not head +x they
+        stand across the carriageway, so no driver gets past them.
     """
 
     num_blocks: int = 3
@@ -70,11 +74,14 @@ class EnvConfig:
     num_test_maps: int = 20
     block_vocabulary: str = "straight_curve"
     scenario: str | None = None
+    stray_lines: bool = False
 
     def __post_init__(self):
         _check("num_blocks", self.num_blocks, 1, 12, integer=True)
         _check("num_lanes", self.num_lanes, 1, 6, integer=True)
         _check("lane_width", self.lane_width, 2.0, 6.0)
+        if not isinstance(self.stray_lines, bool):
+            raise ValueError(f"stray_lines must be True or False, got {self.stray_lines!r}")
         if self.block_vocabulary not in generator.VOCABULARIES:
             raise ValueError(f"block_vocabulary must be one of {sorted(generator.VOCABULARIES)}, "
                              f"got {self.block_vocabulary!r}")
@@ -114,7 +121,8 @@ class EnvConfig:
         """The ``RoadMap`` bank of the maps of seeds ``[start_seed, start_seed + num_maps)``
         (made once per process and config). Cached without the traffic slots, which
         ``traffic_slots`` resolves from these very banks."""
-        return _map_bank(dataclasses.replace(self, max_traffic=1), start_seed, num_maps)
+        return _map_bank(dataclasses.replace(self, max_traffic=1, stray_lines=False), start_seed,
+                         num_maps)
 
     def map_spec(self, max_segments: int | None | str = "config"):
         """The ``generator.MapSpec`` of this config's maps."""

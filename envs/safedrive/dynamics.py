@@ -2,9 +2,10 @@
 
 :func:`step_vehicle` advances any number of vehicles (any leading shape, e.g. (B, K)) by one
 0.1 s control step from MetaDrive's action ``[steering, throttle_brake]`` in [-1, 1]: a closed-form
-longitudinal step (engine, idle brake, friction-capped brake, no reverse), a lateral model of two
-lagged states (wheel angle, path curvature) over substeps, and yaw-energy conservation. Calibrated
-on recorded MetaDrive ego traces (``experiments/calibrate_dynamics.py``). Positive steering turns
+longitudinal step (engine, idle brake, a brake whose wheels slide past a knee, no reverse), a
+lateral model of two lagged states (wheel angle, path curvature) over substeps, and yaw-energy
+conservation. Calibrated on recorded MetaDrive ego traces and brake runs
+(``experiments/calibrate_dynamics.py``). Positive steering turns
 left; non-finite actions count as 0. The model in full: ``docs/simulator.md``.
 """
 from __future__ import annotations
@@ -42,11 +43,16 @@ _BRAKE_FORCE_RANGE = np.array(  # N*s per wheel and substep (Bullet's brake impu
     [[80.0, 180.0], [35.0, 80.0], [60.0, 150.0], [60.0, 120.0], [50.0, 100.0]]
 )
 
-# The ego of the recorded traces: 2.762 m/s^2 at full throttle is an engine force of 759.5 N per
-# wheel (inside MetaDrive's U(750, 850) range). The brake force is not identifiable from the
-# traces (full braking is friction limited); the middle of U(80, 180) is used.
+# The ego of the recorded traces is MetaDrive's car of seed 0: 2.762 m/s^2 at full throttle is its
+# engine force of 759.5 N per wheel, and its brake force is 89.46 N*s (both drawn per seed from
+# U(750, 850) and U(80, 180)).
 EGO_ENGINE_FORCE = 759.5
-EGO_BRAKE_FORCE = 130.0
+EGO_BRAKE_FORCE = 89.46
+# Braking (tests/data/metadrive/brakes.npz, each class braked with seven brake forces): the
+# deceleration is the requested one, 4 B |a| / (m 0.02 s), up to a knee of each class (m/s^2),
+# then grows by DynamicsParams.brake_slide_slope per m/s^2 asked for beyond it (the wheels
+# slide), up to brake_cap_ratio * wheel_friction * g.
+_BRAKE_KNEE = np.array([8.4187, 10.9165, 9.369, 10.7937, 10.0664])
 
 
 @struct.dataclass
@@ -83,8 +89,9 @@ class VehicleSpec:
       rear_axle: distance from the centre back to the rear axle, m.
       max_steer: front-wheel angle at steering action 1, rad.
       max_accel: acceleration at full throttle, m/s^2 (``4 * engine_force / mass``).
-      brake_gain: deceleration per unit of brake action before the friction cap, m/s^2
-        (``4 * brake_force / (mass * 0.02 s)``).
+      brake_gain: deceleration asked for per unit of brake action, m/s^2
+        (``4 * brake_force / (mass * 0.02 s)``), given in full up to ``brake_knee``.
+      brake_knee: deceleration past which the wheels slide (see ``longitudinal_accel``), m/s^2.
       idle_brake_decel: coasting deceleration at action 0 or with the engine cut, m/s^2
         (``4 * 2.0 / (mass * 0.02 s)``).
       wheel_friction: Bullet's friction slip of the wheels (dimensionless); it scales the
@@ -99,6 +106,7 @@ class VehicleSpec:
     max_steer: jax.Array
     max_accel: jax.Array
     brake_gain: jax.Array
+    brake_knee: jax.Array
     idle_brake_decel: jax.Array
     wheel_friction: jax.Array
 
@@ -112,7 +120,8 @@ class DynamicsParams:
       n_substeps: static int, lateral integration substeps per control step.
       engine_cut_speed: speed above which throttle gives no engine force, m/s (80 km/h).
       distance_blend: the step's distance is ``dt * (v_old + blend * (v_new - v_old))``.
-      brake_friction_ratio: full-brake deceleration cap divided by ``wheel_friction * g``.
+      brake_slide_slope: deceleration gained per m/s^2 of braking asked for beyond the knee.
+      brake_cap_ratio: the most a brake gives, divided by ``wheel_friction * g``.
       lateral_friction_ratio: lateral-acceleration cap divided by ``wheel_friction * g``.
       wheelbase_scale: effective wheelbase of the curvature map divided by the axle distance.
       slip_arm_scale: distance from the centre to the no-sideslip point divided by
@@ -129,7 +138,8 @@ class DynamicsParams:
     n_substeps: int = struct.field(pytree_node=False)
     engine_cut_speed: jax.Array
     distance_blend: jax.Array
-    brake_friction_ratio: jax.Array
+    brake_slide_slope: jax.Array
+    brake_cap_ratio: jax.Array
     lateral_friction_ratio: jax.Array
     wheelbase_scale: jax.Array
     slip_arm_scale: jax.Array
@@ -148,7 +158,8 @@ def default_dynamics_params() -> DynamicsParams:
         n_substeps=5,
         engine_cut_speed=f(80.0 * KMH),
         distance_blend=f(0.2),
-        brake_friction_ratio=f(1.2677),
+        brake_slide_slope=f(0.3464),
+        brake_cap_ratio=f(2.0073),
         lateral_friction_ratio=f(1.0),
         wheelbase_scale=f(1.0304),
         slip_arm_scale=f(0.8495),
@@ -174,6 +185,7 @@ def _spec_from_kind(kind: jax.Array, engine_force: jax.Array, brake_force: jax.A
         max_steer=table(np.deg2rad(_MAX_STEER_DEG)),
         max_accel=N_WHEELS * jnp.asarray(engine_force, jnp.float32) / mass,
         brake_gain=N_WHEELS * jnp.asarray(brake_force, jnp.float32) / (mass * PHYSICS_STEP),
+        brake_knee=table(_BRAKE_KNEE),
         idle_brake_decel=N_WHEELS * IDLE_BRAKE_IMPULSE / (mass * PHYSICS_STEP),
         wheel_friction=table(_WHEEL_FRICTION),
     )
@@ -269,8 +281,10 @@ def longitudinal_accel(speed: jax.Array, throttle_brake: jax.Array, spec: Vehicl
     throttle = jnp.maximum(throttle_brake, 0.0)
     brake = jnp.maximum(-throttle_brake, 0.0)
     engine_on = (throttle > 0.0) & (speed <= params.engine_cut_speed)
-    brake_cap = params.brake_friction_ratio * spec.wheel_friction * GRAVITY
-    brake_decel = jnp.minimum(brake * spec.brake_gain, brake_cap)
+    asked = brake * spec.brake_gain
+    sliding = spec.brake_knee + params.brake_slide_slope * (asked - spec.brake_knee)
+    brake_cap = params.brake_cap_ratio * spec.wheel_friction * GRAVITY
+    brake_decel = jnp.minimum(jnp.minimum(asked, sliding), brake_cap)
     decel = jnp.where(brake > 0.0, brake_decel, spec.idle_brake_decel)
     return jnp.where(engine_on, throttle * spec.max_accel, -decel)
 

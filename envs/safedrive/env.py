@@ -29,6 +29,7 @@ from envs.safedrive import (contacts, dynamics, feasibility, generator, observat
 from envs.safedrive.road import (LINE_CONTINUOUS, RoadMap, frenet_on_segment, frenet_to_world,
                                  localize, reference_pose, world_to_frenet)
 from envs.safedrive.config import EnvConfig, most_cars_asked, validate_params
+from envs.safedrive.geometry import box_segment_overlap
 from envs.safedrive.types import OBS_SIZE, EgoState, EnvParams, Info, State, road_of, road_view
 
 @struct.dataclass
@@ -45,6 +46,8 @@ class StepEvents:
 
 SPAWN_LONGITUDE = 5.0
 ARRIVE_WINDOW = 5.0
+#: Half the width of MetaDrive's line bodies (``LANE_LINE_WIDTH / 4``, metres).
+STRAY_LINE_HALF_WIDTH = 0.0375
 
 
 class SafeDriveEnv(Environment[State, EnvParams]):
@@ -210,7 +213,10 @@ class SafeDriveEnv(Environment[State, EnvParams]):
         width = road.road_width[seg]
         arrive = ((seg == final_seg) & (s > road.length[seg] - ARRIVE_WINDOW)
                   & (s < road.length[seg] + ARRIVE_WINDOW) & (d >= 0.0) & (d <= width))
-        out_of_road = ~arrive & (~on_road | self._touches_edge(road, seg, s, d, kin, ego.spec))
+        off_edge = self._touches_edge(road, seg, s, d, kin, ego.spec)
+        if self.config.stray_lines:
+            off_edge = off_edge | self._touches_stray_line(road, kin, ego.spec)
+        out_of_road = ~arrive & (~on_road | off_edge)
 
         # Progress along the ego's lane since the last step (MetaDrive projects both positions
         # on the current lane; off the route, on the route's current segment instead).
@@ -256,6 +262,18 @@ class SafeDriveEnv(Environment[State, EnvParams]):
         beyond_left = (jnp.min(corner_d) < 0.0) & (road.left_line[seg] == LINE_CONTINUOUS)
         beyond_right = (jnp.max(corner_d) > road.road_width[seg]) & (road.right_line[seg] == LINE_CONTINUOUS)
         return beyond_left | beyond_right
+
+    @staticmethod
+    def _touches_stray_line(road: RoadMap, kin, spec):
+        """Whether the ego's body touches one of the map's stray ramp lines (``RoadMap``)."""
+        n = road.stray_line_valid.shape[-1]
+        centre = jnp.broadcast_to(jnp.stack([kin.x, kin.y]), (n, 2))
+        touch = box_segment_overlap(centre, jnp.broadcast_to(kin.heading, (n,)),
+                                    jnp.broadcast_to(spec.length, (n,)),
+                                    jnp.broadcast_to(spec.width, (n,)),
+                                    road.stray_lines[:, 0], road.stray_lines[:, 1],
+                                    STRAY_LINE_HALF_WIDTH)
+        return jnp.any(touch & road.stray_line_valid)
 
     def _observe(self, road, ego, cars, objects, params, events: StepEvents, map_index, step_count):
         kin = ego.kin

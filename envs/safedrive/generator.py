@@ -211,7 +211,7 @@ def generate_map(seed: int, spec: MapSpec) -> dict[str, np.ndarray]:
     """One map as a dict of numpy arrays with the fields of ``RoadMap`` (unbatched)."""
     if spec.is_original:
         return _generate_straight_curve(seed, spec)
-    return _pack_blocks(*generate_blocks(seed, spec), spec)
+    return _pack_blocks(*generate_blocks(seed, spec), spec, seed)
 
 
 def _generate_straight_curve(seed: int, spec: MapSpec) -> dict[str, np.ndarray]:
@@ -365,7 +365,32 @@ def _empty_extra_fields(S: int, NB: int) -> dict[str, np.ndarray]:
         spawnable=np.zeros(S, bool),
         block_sockets=np.full((NB, MAX_SUCCESSORS), -1, np.int32),
         block_accident_segs=np.full((NB, 2), -1, np.int32),
+        stray_lines=np.zeros((STRAY_LINES_PER_BLOCK * NB, 2, 2), np.float32),
+        stray_line_valid=np.zeros(STRAY_LINES_PER_BLOCK * NB, bool),
     )
+
+
+#: Stray lines a block can hold (an out-ramp has two, see ``blocks.ramp_stray_lines``).
+STRAY_LINES_PER_BLOCK = 2
+#: Mixed into the map seed for the stray lines' extension lengths, drawn apart from the map's
+#: own stream so that adding them left every map's layout unchanged.
+_STRAY_LINE_STREAM = 0x5354524C
+
+
+def _stray_lines(blocks: list, seed: int, lane_width: float) -> list:
+    """Every ramp block's ``blocks.ramp_stray_lines``, each ramp with its own extension length
+    U(20, 40) m drawn from the map seed and the block's position."""
+    lines = []
+    for b, block in enumerate(blocks):
+        if block.kind not in (BLOCK_IN_RAMP, BLOCK_OUT_RAMP):
+            continue
+        entry = block.segments[block.entries[0]]
+        start, heading = entry.pose(0.0, (entry.lanes - 0.5) * lane_width)
+        extension = np.random.default_rng([_STRAY_LINE_STREAM, seed, b]).uniform(
+            *blk.RAMP_EXTENSION_LENGTH)
+        lines += blk.ramp_stray_lines(block.kind, start, heading, lane_width,
+                                      block.params["length"], extension)
+    return lines
 
 
 # ------------------------------------------------------------------- BIG, full vocabulary
@@ -493,8 +518,9 @@ def generate_blocks(seed: int, spec: MapSpec):
     raise RuntimeError(f"could not generate a map for seed {seed} with {spec}")
 
 
-def _pack_blocks(blocks: list, used: list, spec: MapSpec) -> dict[str, np.ndarray]:
-    """The ``RoadMap`` arrays of a list of blocks and the route's socket in each."""
+def _pack_blocks(blocks: list, used: list, spec: MapSpec, seed: int) -> dict[str, np.ndarray]:
+    """The ``RoadMap`` arrays of a list of blocks and the route's socket in each (``seed``: the
+    map's, for the stray lines' extension lengths)."""
     S, NB = spec.max_segments, spec.max_block_slots
     # Global ids: block by block, each block's route path first.
     gid, rows, paths = [], [], []
@@ -569,6 +595,9 @@ def _pack_blocks(blocks: list, used: list, spec: MapSpec) -> dict[str, np.ndarra
         for k, local in enumerate(block.accident):
             if local >= 0:
                 out["block_accident_segs"][b, k] = gid[b][local]
+    for k, (start, end) in enumerate(_stray_lines(blocks, seed, spec.lane_width)):
+        out["stray_lines"][k] = (start, end)
+        out["stray_line_valid"][k] = True
     return _with_junction_table(out, spec)
 
 

@@ -111,6 +111,34 @@ def boxes_overlap(center_a: jax.Array, heading_a: jax.Array, length_a: jax.Array
     return overlap
 
 
+def box_segment_overlap(center: jax.Array, heading: jax.Array, length: jax.Array,
+                        width: jax.Array, start: jax.Array, end: jax.Array,
+                        margin: jax.Array | float = 0.0) -> jax.Array:
+    """Whether line segments come within ``margin`` of oriented boxes (the segment clipped to
+    the box grown by ``margin`` on every side, Liang-Barsky).
+
+    Args:
+      center: (..., 2) box centres, world metres; heading: (...) radians; length, width: (...)
+        metres along and across the heading.
+      start, end: (..., 2) the segments' end points, world metres.
+      margin: metres (the half thickness of a line).
+
+    Returns:
+      (...) bool.
+    """
+    p0 = world_to_local(start, center, heading)
+    delta = world_to_local(end, center, heading) - p0
+    half = jnp.stack([0.5 * length + margin, 0.5 * width + margin], axis=-1)
+    flat = jnp.abs(delta) < 1e-9
+    safe = jnp.where(flat, 1.0, delta)
+    u_a, u_b = (-half - p0) / safe, (half - p0) / safe
+    lo = jnp.where(flat, -jnp.inf, jnp.minimum(u_a, u_b))
+    hi = jnp.where(flat, jnp.where(jnp.abs(p0) <= half, jnp.inf, -jnp.inf), jnp.maximum(u_a, u_b))
+    enter = jnp.maximum(jnp.max(lo, axis=-1), 0.0)
+    leave = jnp.minimum(jnp.min(hi, axis=-1), 1.0)
+    return enter <= leave
+
+
 def box_circle_overlap(center: jax.Array, heading: jax.Array, length: jax.Array,
                        width: jax.Array, circle_center: jax.Array,
                        radius: jax.Array) -> jax.Array:

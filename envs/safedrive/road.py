@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from flax import struct
 
 from envs.safedrive import fastmath
@@ -101,6 +102,10 @@ class RoadMap:
       junction_first: (S,) int32 id of lane 0 of each junction segment (intersection connector,
         roundabout part) among the map's junction lanes (lane ``l`` has id ``first + l``); -1 on
         other segments.
+      stray_lines: (P, 2, 2) float32 world start and end points (metres) of the continuous lines
+        MetaDrive 0.4.3 misplaces on ramp blocks (``blocks.ramp_stray_lines``); touching one ends
+        the episode as out of road when ``EnvConfig.stray_lines`` is on. stray_line_valid: (P,)
+        bool. A chain map has none.
       junction_clear: (J, J) float32 for junction lanes b, a: the arc length on b's segment
         (reference metres) past which a car's rear on b no longer stands in a's path;
         ``NO_CONFLICT`` where the lanes never come close (see ``envs.safedrive.junctions``).
@@ -138,6 +143,8 @@ class RoadMap:
     block_sockets: jax.Array = None
     block_accident_segs: jax.Array = None
     junction_first: jax.Array = None
+    stray_lines: jax.Array = None
+    stray_line_valid: jax.Array = None
     junction_clear: jax.Array = None
     junction_row: jax.Array = None
 
@@ -163,7 +170,23 @@ class RoadMap:
 
 _CHAIN_DEFAULTED = ("succ_lane_offset", "predecessors", "pred_lane_offset", "inner_line",
                     "seg_kind", "spawnable", "block_sockets", "block_accident_segs",
-                    "junction_first", "junction_clear")
+                    "junction_first", "stray_lines", "stray_line_valid", "junction_clear")
+
+
+def single_segment_road(x0, y0, psi0, length, kappa, lanes=3, width=3.5) -> RoadMap:
+    """A ``RoadMap`` of one valid segment (start ``(x0, y0)`` m, heading ``psi0`` rad, ``length``
+    m, curvature ``kappa`` 1/m, ``lanes`` lanes of ``width`` m) and one padding row: the
+    smallest road for tests and probes of one stretch of lane."""
+    f = lambda v: jnp.asarray(v, jnp.float32)  # noqa: E731
+    i = lambda v: jnp.asarray(v, jnp.int32)  # noqa: E731
+    return RoadMap(
+        start_xy=f([[x0, y0], [0.0, 0.0]]), start_heading=f([psi0, 0.0]), length=f([length, 0.0]),
+        curvature=f([kappa, 0.0]), num_lanes=i([lanes, 0]), lane_width=f([width, width]),
+        left_line=i([2, 0]), right_line=i([2, 0]), successors=i(-np.ones((2, 3))),
+        block=i([0, -1]), block_s0=f([0.0, 0.0]), valid=jnp.array([True, False]),
+        route=i([0, -1]), route_length=i(1), route_s0=f([0.0, 0.0]), seg_route_pos=i([0, -1]),
+        block_kind=i([0, -1]), block_first_seg=i([0, 0]), block_last_seg=i([0, 0]),
+        block_length=f([length, 0.0]))
 
 
 def junction_clear_at(road: RoadMap, lane_b: jax.Array, lane_a: jax.Array) -> jax.Array:
@@ -203,6 +226,8 @@ def _chain_defaults(road: RoadMap) -> dict:
     road_2 = jnp.where((kind == 2) & (last != first), last, -1)
     out["block_accident_segs"] = jnp.stack([road_1, road_2], axis=-1).astype(jnp.int32)
     out["junction_first"] = jnp.full(valid.shape, -1, jnp.int32)
+    out["stray_lines"] = jnp.zeros(valid.shape[:-1] + (1, 2, 2), jnp.float32)
+    out["stray_line_valid"] = jnp.zeros(valid.shape[:-1] + (1,), bool)
     out["junction_clear"] = jnp.full(valid.shape[:-1] + (1, 1), NO_CONFLICT, jnp.float32)
     return out
 
