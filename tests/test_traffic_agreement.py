@@ -36,7 +36,7 @@ def test_follow_gaps_match_metadrive(recorded):
 def test_traffic_alone_drives_at_metadrives_speed(recorded):
     """Every block's cars started at once, the ego parked off the map: SafeDrive-v1's moving
     cars against MetaDrive's on its maps 1000-1039 (26.7 km/h, moving 95% of the time).
-    Measured: 24.0 km/h and 89%. The lane changes per 100 m (0.23 against 0.32) miss the issue's
+    Measured: 23.9 km/h and 89%. The lane changes per 100 m (0.23 against 0.32) miss the issue's
     15% and are reported in the README, not asserted."""
     env = envs.make("SafeDrive-v1")
     params = env.make_params(traffic_density=0.12, accident_prob=0.8)
