@@ -138,15 +138,27 @@ def steady_brake_decels(brakes: dict) -> np.ndarray:
     return np.asarray(out)
 
 
-def model_brake_decels(brakes: dict, params: dyn.DynamicsParams, knees=None) -> np.ndarray:
-    """(R,) ``dynamics.longitudinal_accel`` at full brake for each run's class and brake force."""
+def _brake_run_specs(brakes: dict) -> tuple[jax.Array, dyn.VehicleSpec]:
+    """Kind indices (R,) and the ``VehicleSpec`` of each brake run's class and brake force."""
     kind = jnp.asarray([BRAKE_MODELS.index(str(m)) for m in brakes["model"]], jnp.int32)
     spec = dyn._spec_from_kind(kind, jnp.full(kind.shape, dyn.EGO_ENGINE_FORCE),
                                jnp.asarray(brakes["brake_force"], jnp.float32))
-    if knees is not None:
-        spec = spec.replace(brake_knee=jnp.asarray(knees, jnp.float32)[kind])
-    return -np.asarray(dyn.longitudinal_accel(jnp.full(kind.shape, 10.0), jnp.full(kind.shape, -1.0),
-                                              spec, params))
+    return kind, spec
+
+
+def _full_brake_decel(kind, spec, params, knees) -> jax.Array:
+    """(R,) ``dynamics.longitudinal_accel`` at full brake, each class's knee from ``knees``."""
+    spec = spec.replace(brake_knee=jnp.asarray(knees, jnp.float32)[kind])
+    return -dyn.longitudinal_accel(jnp.full(kind.shape, 10.0), jnp.full(kind.shape, -1.0), spec,
+                                   params)
+
+
+def model_brake_decels(brakes: dict, params: dyn.DynamicsParams, knees=None) -> np.ndarray:
+    """(R,) the model's full-brake deceleration for each run's class and brake force (the
+    classes' own knees unless ``knees`` (5,) is given)."""
+    kind, spec = _brake_run_specs(brakes)
+    knees = dyn._BRAKE_KNEE if knees is None else knees
+    return np.asarray(_full_brake_decel(kind, spec, params, knees))
 
 
 def fit_brakes(brakes: dict, params: dyn.DynamicsParams, steps: int = 3000):
@@ -156,26 +168,28 @@ def fit_brakes(brakes: dict, params: dyn.DynamicsParams, steps: int = 3000):
     import optax
 
     target = jnp.asarray(steady_brake_decels(brakes), jnp.float32)
-    kind = jnp.asarray([BRAKE_MODELS.index(str(m)) for m in brakes["model"]], jnp.int32)
-    spec = dyn._spec_from_kind(kind, jnp.full(kind.shape, dyn.EGO_ENGINE_FORCE),
-                               jnp.asarray(brakes["brake_force"], jnp.float32))
+    kind, spec = _brake_run_specs(brakes)
+
+    def with_theta(theta):
+        return dataclasses.replace(params, brake_slide_slope=theta[5], brake_cap_ratio=theta[6])
 
     def loss(theta):
-        p = dataclasses.replace(params, brake_slide_slope=theta[5], brake_cap_ratio=theta[6])
-        s = spec.replace(brake_knee=theta[:5][kind])
-        decel = -dyn.longitudinal_accel(jnp.full(kind.shape, 10.0), jnp.full(kind.shape, -1.0), s, p)
+        decel = _full_brake_decel(kind, spec, with_theta(theta), theta[:5])
         return jnp.mean(jnp.square(decel - target))
+
+    opt = optax.adam(1e-2)
+
+    @jax.jit
+    def step(theta, state):
+        updates, state = opt.update(jax.grad(loss)(theta), state, theta)
+        return optax.apply_updates(theta, updates), state
 
     theta = jnp.concatenate([jnp.asarray(dyn._BRAKE_KNEE, jnp.float32),
                              jnp.stack([params.brake_slide_slope, params.brake_cap_ratio])])
-    opt = optax.adam(1e-2)
     state = opt.init(theta)
-    step = jax.jit(lambda th, st: (lambda g: (lambda u, s2: (optax.apply_updates(th, u), s2))(
-        *opt.update(g, st, th)))(jax.grad(loss)(th)))
     for _ in range(steps):
         theta, state = step(theta, state)
-    fitted = dataclasses.replace(params, brake_slide_slope=theta[5], brake_cap_ratio=theta[6])
-    return np.asarray(theta[:5]), fitted
+    return np.asarray(theta[:5]), with_theta(theta)
 
 
 def _pack(params: dyn.DynamicsParams) -> jax.Array:

@@ -80,6 +80,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -116,14 +117,21 @@ def throttle_for(speed: float, target: float) -> float:
     return float(np.clip(HOLD_FEEDFORWARD + HOLD_GAIN * (target - speed), -1.0, 1.0))
 
 
-def make_env():
+def make_env(blocks: str = "SSS", lanes: int = NUM_LANES, vehicle_model: str | None = None,
+             **overrides):
+    """The probe env: a block sequence of ``lanes`` lanes, no traffic, no accidents, the
+    30-laser lidar; ``vehicle_model`` a MetaDrive car class for the ego, ``overrides`` other
+    config entries."""
     from metadrive.envs.safe_metadrive_env import SafeMetaDriveEnv
 
+    vehicle = dict(lidar=dict(num_lasers=30, distance=50, num_others=0))
+    if vehicle_model is not None:
+        vehicle["vehicle_model"] = vehicle_model
     return SafeMetaDriveEnv(dict(
         use_render=False, log_level=50,
-        map_config=dict(type="block_sequence", config="SSS", lane_num=NUM_LANES),
+        map_config=dict(type="block_sequence", config=blocks, lane_num=lanes),
         num_scenarios=1, start_seed=0, traffic_density=0.0, accident_prob=0.0,
-        vehicle_config=dict(lidar=dict(num_lasers=30, distance=50, num_others=0)),
+        vehicle_config=vehicle, **overrides,
     ))
 
 
@@ -419,15 +427,13 @@ FOLLOW_START_GAP, FOLLOW_STEPS, FOLLOW_TAIL = 60.0, 500, 100
 
 
 def make_paper_env(start_seed: int, num_maps: int):
-    """SafeMetaDriveEnv as ``transfer_to_metadrive.make_env`` builds it, with the ego free to
-    stand off the road (``out_of_road_done=False``)."""
-    from metadrive.envs.safe_metadrive_env import SafeMetaDriveEnv
+    """``transfer_to_metadrive.make_env`` (the paper's setting), with the ego free to stand off
+    the road (``out_of_road_done=False``)."""
+    if str(REPO) not in sys.path:
+        sys.path.insert(0, str(REPO))
+    from experiments.transfer_to_metadrive import make_env as make_transfer_env
 
-    return SafeMetaDriveEnv(dict(
-        use_render=False, log_level=50, num_scenarios=num_maps, start_seed=start_seed, map=3,
-        traffic_density=0.12, accident_prob=0.8, out_of_road_done=False,
-        vehicle_config=dict(lidar=dict(num_lasers=30, distance=50, num_others=0)),
-    ))
+    return make_transfer_env(start_seed, num_maps, out_of_road_done=False)
 
 
 def _start_every_block(env) -> None:
@@ -496,15 +502,9 @@ def record_follow(leader_kmh=FOLLOW_LEADER_KMH, steps: int = FOLLOW_STEPS) -> di
     ``gap`` (L, T) centre distance leader - follower along the road (m); ``follower_speed``,
     ``leader_speed`` (L, T) m/s."""
     from metadrive.component.vehicle.vehicle_type import DefaultVehicle
-    from metadrive.envs.safe_metadrive_env import SafeMetaDriveEnv
     from metadrive.policy.idm_policy import IDMPolicy
 
-    env = SafeMetaDriveEnv(dict(
-        use_render=False, log_level=50, num_scenarios=1, start_seed=0, traffic_density=0.0,
-        accident_prob=0.0, out_of_road_done=False,
-        map_config=dict(type="block_sequence", config="SSSSSSSSSS", lane_num=1),
-        vehicle_config=dict(lidar=dict(num_lasers=30, distance=50, num_others=0)),
-    ))
+    env = make_env("S" * 10, 1, out_of_road_done=False)
     out = dict(leader_kmh=np.asarray(leader_kmh, np.float32), gap=[], follower_speed=[],
                leader_speed=[])
     try:
@@ -647,17 +647,10 @@ def record_brakes() -> dict:
     BRAKE_STEPS steps (until under 1 m/s). Per run (R): ``model`` (R,) str; ``mass``,
     ``wheel_friction``, ``brake_force`` (R,); ``speed`` (R, BRAKE_STEPS + 1) m/s from the step
     the brake starts on, NaN after it stops."""
-    from metadrive.envs.safe_metadrive_env import SafeMetaDriveEnv
-
     rows = []
     for model in BRAKE_CARS:
         for force in BRAKE_FORCES:
-            env = SafeMetaDriveEnv(dict(
-                use_render=False, log_level=50, num_scenarios=1, start_seed=0,
-                traffic_density=0.0, accident_prob=0.0,
-                map_config=dict(type="block_sequence", config="SSS", lane_num=NUM_LANES),
-                vehicle_config=dict(vehicle_model=model,
-                                    lidar=dict(num_lasers=30, distance=50, num_others=0))))
+            env = make_env(vehicle_model=model)
             try:
                 env.reset(seed=0)
                 ego = env.agent

@@ -40,13 +40,16 @@ from lstc_jax.portable_policy import NumpyPolicy  # noqa: E402  (numpy only)
 NUM_MAPS = 20
 
 
-def make_env(start_seed: int, num_maps: int = NUM_MAPS):
+def make_env(start_seed: int, num_maps: int = NUM_MAPS, **overrides):
+    """SafeMetaDriveEnv in the paper's setting on maps ``start_seed ..``; ``overrides``: other
+    config entries (``record_metadrive`` parks its ego with ``out_of_road_done=False``)."""
     from metadrive.envs.safe_metadrive_env import SafeMetaDriveEnv
 
     return SafeMetaDriveEnv(dict(
         use_render=False, log_level=50, num_scenarios=num_maps, start_seed=start_seed,
         map=3, traffic_density=0.12, accident_prob=0.8, horizon=1000,
         vehicle_config=dict(lidar=dict(num_lasers=30, distance=50, num_others=0)),
+        **overrides,
     ))
 
 

@@ -287,8 +287,8 @@ def ramp_stray_lines(kind: int, start_xy, start_heading: float, width: float, le
     """
     xy = np.asarray(start_xy, float)
     along = np.array([math.cos(start_heading), math.sin(start_heading)])
-    right = np.array([along[1], -along[0]])
-    east, east_right = np.array([1.0, 0.0]), np.array([0.0, -1.0])
+    right = right_normal(start_heading)
+    east, east_right = np.array([1.0, 0.0]), right_normal(0.0)
     half = 0.5 * width
     if kind == BLOCK_OUT_RAMP:
         # The deceleration lane's centre, one lane right of the rightmost lane, at the block start.
@@ -296,9 +296,7 @@ def ramp_stray_lines(kind: int, start_xy, start_heading: float, width: float, le
         lines = [(opening - half * east_right, opening + extension_length * east + half * east_right)]
         dec_start = opening + extension_length * east
         dec_end = opening + (length + extension_length) * along
-        heading = dec_end - dec_start
-        heading = heading / np.linalg.norm(heading)
-        dec_right = np.array([heading[1], -heading[0]])
+        dec_right = right_normal(math.atan2(*(dec_end - dec_start)[::-1]))
         lines.append((dec_start + half * dec_right, dec_end + half * dec_right))
         return lines
     if kind == BLOCK_IN_RAMP:

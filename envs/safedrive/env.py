@@ -266,12 +266,8 @@ class SafeDriveEnv(Environment[State, EnvParams]):
     @staticmethod
     def _touches_stray_line(road: RoadMap, kin, spec):
         """Whether the ego's body touches one of the map's stray ramp lines (``RoadMap``)."""
-        n = road.stray_line_valid.shape[-1]
-        centre = jnp.broadcast_to(jnp.stack([kin.x, kin.y]), (n, 2))
-        touch = box_segment_overlap(centre, jnp.broadcast_to(kin.heading, (n,)),
-                                    jnp.broadcast_to(spec.length, (n,)),
-                                    jnp.broadcast_to(spec.width, (n,)),
-                                    road.stray_lines[:, 0], road.stray_lines[:, 1],
+        touch = box_segment_overlap(jnp.stack([kin.x, kin.y]), kin.heading, spec.length,
+                                    spec.width, road.stray_lines[:, 0], road.stray_lines[:, 1],
                                     STRAY_LINE_HALF_WIDTH)
         return jnp.any(touch & road.stray_line_valid)
 
