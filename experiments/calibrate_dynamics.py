@@ -10,14 +10,15 @@ Usage::
    is fitted to MetaDrive's brake runs (``tests/data/metadrive/brakes.npz``, every vehicle class
    braked with seven brake forces) by least squares.
 2. The constants that couple steering and speed (effective wheelbase, slip arm, understeer
-   gradient, the two lags, the turn drag and the yaw inertia) are fitted by a damped Gauss-Newton (Levenberg-Marquardt) loop on the open-loop replay of every
+   gradient, the three lags, the turn drag and the yaw inertia) are fitted by a damped Gauss-Newton (Levenberg-Marquardt) loop on the open-loop replay of every
    trace; the Jacobian comes from ``jax.jacfwd`` through the simulator itself.
 3. Every trace is replayed open loop from rest at its first pose, and the per-trace RMS errors
    are printed as a Markdown table (speed m/s, heading rad, position m in the start frame).
 
 Without ``--traces`` the traces vendored in the repository are used
-(``tests/data/metadrive/metadrive_ego_traces.npz``; ``tests/data/metadrive/README.md`` describes
-them).
+(``tests/data/metadrive/metadrive_ego_traces.npz``, and ``steer_traces.npz``: steering doublets
+at 10-20 m/s and the fast scripted driver's lane keeping at 60 km/h;
+``tests/data/metadrive/README.md`` describes them).
 """
 from __future__ import annotations
 
@@ -34,15 +35,17 @@ from envs.safedrive import dynamics as dyn
 REPO = Path(__file__).resolve().parents[1]
 DEFAULT_TRACES = REPO / "tests" / "data" / "metadrive" / "metadrive_ego_traces.npz"
 DEFAULT_BRAKES = REPO / "tests" / "data" / "metadrive" / "brakes.npz"
+#: Steering at 10-20 m/s (``record_metadrive.py --steer-traces``), fitted beside the traces.
+DEFAULT_STEER_TRACES = REPO / "tests" / "data" / "metadrive" / "steer_traces.npz"
 #: ``vehicle_model`` of each kind in ``brakes.npz`` (KIND_EGO, S, M, L, XL).
 BRAKE_MODELS = ("default", "s", "m", "l", "xl")
 
 # Parameters fitted in step 2, each optimised as log(value) (they are all positive) except the
 # understeer gradient, which is optimised as is.
 FITTED = ("wheelbase_scale", "slip_arm_scale", "understeer_gradient", "steer_time_constant",
-          "curvature_time_constant", "turn_drag", "yaw_inertia_scale")
+          "curvature_time_constant", "saturation_time_constant", "turn_drag", "yaw_inertia_scale")
 LOG_FITTED = ("wheelbase_scale", "slip_arm_scale", "steer_time_constant", "curvature_time_constant",
-              "turn_drag", "yaw_inertia_scale")
+              "saturation_time_constant", "turn_drag", "yaw_inertia_scale")
 # Residual scales: the acceptance tolerances for speed and heading, and 2 m for position.
 SPEED_SCALE, HEADING_SCALE, POSITION_SCALE = 0.5, 0.05, 2.0
 
@@ -301,13 +304,16 @@ def turn_radius_table(traces, spec, params) -> str:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--traces", type=Path, default=DEFAULT_TRACES)
+    parser.add_argument("--traces", type=Path, nargs="+",
+                        default=[DEFAULT_TRACES, DEFAULT_STEER_TRACES],
+                        help="trace files (npz of <trace>/<field> keys); default: the ego traces "
+                             "and the steering traces at speed")
     parser.add_argument("--brakes", type=Path, default=DEFAULT_BRAKES,
                         help="MetaDrive brake runs (npz, record_metadrive.py --brakes)")
     parser.add_argument("--no-fit", action="store_true", help="only print the table for the "
                         "current default_dynamics_params()")
     args = parser.parse_args()
-    traces = load_traces(args.traces)
+    traces = {name: trace for path in args.traces for name, trace in load_traces(path).items()}
 
     measured = measure_longitudinal(traces)
     print("## Longitudinal constants read off the traces\n")

@@ -1,7 +1,8 @@
 """Records MetaDrive's behaviour for SafeDrive to be checked against: the ego of
 ``SafeMetaDriveEnv`` driven into one object (the default), the lidar around static objects
-(``--lidar-probes``), traffic driving alone and IDM follow gaps (``--traffic``), and the continuous
-lines of ramp blocks (``--ramp-lines``). Each mode writes one file of ``tests/data/metadrive``
+(``--lidar-probes``), traffic driving alone and IDM follow gaps (``--traffic``), the continuous
+lines of ramp blocks (``--ramp-lines``), full brakes (``--brakes``), and the braking lane keeper
+driven into a cone taper (``--cone-taper``). Each mode writes one file of ``tests/data/metadrive``
 (its README says what each holds).
 
 The contact recording is the reference for SafeDrive's contact model. MetaDrive is never a dependency of this
@@ -23,6 +24,7 @@ MetaDrive downloads its assets on first use, which fails offline. Physics-only u
     /path/to/md-venv/bin/python experiments/record_metadrive.py --ramp-lines     # ramp_lines.npz
     /path/to/md-venv/bin/python experiments/record_metadrive.py --brake-creep    # prints a table
     /path/to/md-venv/bin/python experiments/record_metadrive.py --brakes         # brakes.npz
+    /path/to/md-venv/bin/python experiments/record_metadrive.py --cone-taper     # cone_taper.npz
 
 ``--summary`` only reads the saved file (numpy alone; MetaDrive is not imported).
 
@@ -677,6 +679,134 @@ def record_brakes() -> dict:
     return out
 
 
+#: Cone taper: the layout of MetaDrive's prohibit scene (``TrafficObjectManager.prohibit_scene``:
+#: 12 cones 2 m apart along the lane, each 1 m further across, from the outer
+#: edge line to 1.25 m past the lane centre, six in a row there, and back) on the rightmost lane of
+#: a straight three-lane road. The lane keeper starts at rest TAPER_EGO_LON m along that lane; the
+#: taper's middle lies TAPER_CENTRE + phase further on, one run per phase of TAPER_PHASES.
+TAPER_LANES, TAPER_EGO_LON, TAPER_CENTRE, TAPER_STEPS = 3, 5.0, 70.0, 400
+TAPER_PHASES = tuple(round(0.2 * i, 1) for i in range(20))
+TAPER_CONE_ALONG = tuple(2.0 * k for k in range(-6, 6))  # m from the taper's middle
+TAPER_CONE_ACROSS = tuple(1.75 - lat for lat in (0, 1, 2, 3, 3, 3, 3, 3, 3, 2, 1, 0))  # m, + outwards
+
+
+def record_cone_taper() -> dict:
+    """MetaDrive's ego (the seed-0 car) driven by ``scripted_drivers.lane_keeper`` into the cone
+    taper, one run per phase. Per run (P) and step (T = TAPER_STEPS): ``speed`` (P, T) m/s,
+    ``along`` (P, T) m along the lane from the start, ``throttle`` (P, T), ``crash_object``
+    (P, T) bool, ``terminated`` (P,) bool; ``phase`` (P,); ``cone_along`` (P, 12) m from the
+    ego's start, ``cone_across`` (12,) m from the lane centre, + towards the outer edge;
+    ``brake_force`` () N*s of the ego."""
+    from metadrive.component.static_object.traffic_object import TrafficCone
+
+    sys.path.insert(0, str(REPO))
+    from experiments.scripted_drivers import lane_keeper
+
+    env = make_env("SSSS", lanes=TAPER_LANES)
+    rows = []
+    try:
+        for phase in TAPER_PHASES:
+            env.reset(seed=0)
+            lane = env.current_map.road_network.graph[">>>"]["1S0_0_"][TAPER_LANES - 1]
+            ego = env.agent
+            cone_along = [TAPER_CENTRE + phase + a for a in TAPER_CONE_ALONG]
+            for along, across in zip(cone_along, TAPER_CONE_ACROSS):
+                # MetaDrive's lateral coordinate grows towards the rightmost lane's outer edge.
+                x, y = lane.position(along, across)
+                env.engine.traffic_manager.spawn_object(
+                    TrafficCone, position=(float(x), float(y)), static=True,
+                    heading_theta=float(lane.heading_theta_at(along)))
+            x, y = lane.position(TAPER_EGO_LON, 0.0)
+            ego.reset(position=(float(x), float(y)), heading=float(lane.heading_theta_at(TAPER_EGO_LON)))
+            obs, *_ = env.step([0.0, 0.0])
+            run = dict(speed=[], along=[], throttle=[], crash_object=[])
+            terminated = False
+            for _ in range(TAPER_STEPS):
+                action = lane_keeper(obs[None], np)[0]
+                obs, _, terminated, _, info = env.step(action)
+                run["speed"].append(float(ego.speed))
+                run["along"].append(float(lane.local_coordinates(ego.position)[0]) - TAPER_EGO_LON)
+                run["throttle"].append(float(action[1]))
+                run["crash_object"].append(bool(info["crash_object"]))
+                if terminated:
+                    break
+            pad = TAPER_STEPS - len(run["speed"])
+            rows.append({k: np.asarray(v + [v[-1]] * pad) for k, v in run.items()}
+                        | dict(terminated=terminated,
+                               cone_along=np.asarray(cone_along) - TAPER_EGO_LON))
+            print(f"phase {phase:.1f}: {int(np.sum(run['crash_object']))} contact steps, "
+                  f"stopped {run['along'][-1]:.2f} m on", flush=True)
+        brake_force = float(env.agent.config["max_brake_force"])
+    finally:
+        env.close()
+    out = {key: np.stack([r[key] for r in rows]) for key in rows[0]}
+    out = {k: v.astype(bool) if v.dtype == bool else v.astype(np.float32) for k, v in out.items()}
+    out.update(phase=np.asarray(TAPER_PHASES, np.float32),
+               cone_across=np.asarray(TAPER_CONE_ACROSS, np.float32),
+               brake_force=np.float32(brake_force))
+    return out
+
+
+#: Steering at speed: (name, cruise speed m/s, steering amplitude, lateral start offset m).
+#: ``doublet``: +amplitude for DOUBLET_STEPS steps, -amplitude for as many, then 0;
+#: ``lane_keep``: the fast scripted driver's lane keeping from the offset, once at speed.
+STEER_RUNS = (("doublet_0.08_at_10ms", 10.0, 0.08, 0.0), ("doublet_0.05_at_15ms", 15.0, 0.05, 0.0),
+              ("doublet_0.03_at_20ms", 20.0, 0.03, 0.0), ("lane_keep_1m_at_17ms", 60 / 3.6, 0.0, 1.0))
+DOUBLET_STEPS, STEER_AFTER_STEPS = 10, 40
+
+
+def record_steer_traces() -> dict:
+    """Ego traces in the layout of ``metadrive_ego_traces.npz`` (``<name>/pos`` (T + 1, 2),
+    ``/heading``, ``/speed`` (T + 1,), ``/action`` (T, 2); from rest) that steer at 10-20 m/s,
+    where the vendored traces stop at 10 m/s: from rest on the middle lane of a straight
+    five-lane road (its centre, or ``offset`` m to the right of it, heading along the lane) at
+    full throttle up to the speed, held for 1 s, then the run's steering while the speed is held,
+    for STEER_AFTER_STEPS steps. Leaving the road does not end these runs."""
+    sys.path.insert(0, str(REPO))
+    from experiments.scripted_drivers import fast
+
+    env = make_env("SSSSSS", out_of_road_done=False, on_continuous_line_done=False)
+    out = {}
+    try:
+        for name, speed, amplitude, offset in STEER_RUNS:
+            env.reset(seed=0)
+            ego = env.agent
+            lane = env.current_map.road_network.graph[">>>"]["1S0_0_"][OBJECT_LANE]
+            x, y = lane.position(5.0, offset)
+            ego.reset(position=(float(x), float(y)), heading=float(lane.heading_theta_at(5.0)))
+            obs, *_ = env.step([0.0, 0.0])
+            pos, heading, speeds, actions = [list(ego.position)], [ego.heading_theta], [ego.speed], []
+            cruising = None  # the step the speed was reached on
+            while cruising is None or len(actions) < cruising + 10 + STEER_AFTER_STEPS:
+                if cruising is None and ego.speed >= speed - 0.3:
+                    cruising = len(actions)
+                throttle = 1.0 if cruising is None else throttle_for(ego.speed, speed)
+                steer = 0.0
+                k = -1 if cruising is None else len(actions) - cruising - 10  # steering step
+                if k >= 0 and amplitude:
+                    steer = amplitude if k < DOUBLET_STEPS else (
+                        -amplitude if k < 2 * DOUBLET_STEPS else 0.0)
+                elif k >= 0:
+                    steer = float(fast(obs[None], np)[0, 0])
+                action = [steer, throttle]
+                obs, *_ = env.step(action)
+                actions.append(action)
+                pos.append(list(ego.position))
+                heading.append(ego.heading_theta)
+                speeds.append(ego.speed)
+            t = len(actions)
+            out.update({f"{name}/pos": np.asarray(pos, np.float64),
+                        f"{name}/heading": np.asarray(heading, np.float64),
+                        f"{name}/speed": np.asarray(speeds, np.float64),
+                        f"{name}/action": np.asarray(actions, np.float64)})
+            print(f"{name}: {t} steps, lateral travel "
+                  f"{np.ptp(np.asarray(pos)[:, 1]):.2f} m, peak heading "
+                  f"{np.max(np.abs(heading)):.3f} rad", flush=True)
+    finally:
+        env.close()
+    return out
+
+
 def traffic_summary(d) -> dict:
     """The statistics ``experiments.traffic_stats`` reports, from per-car records."""
     moving_steps = d["steps_moving"].sum()
@@ -710,7 +840,27 @@ def main(argv=None) -> None:
     parser.add_argument("--brakes", action="store_true",
                         help="record full-brake decelerations by mass, friction and brake force "
                              "instead (default out: brakes.npz)")
+    parser.add_argument("--cone-taper", action="store_true",
+                        help="record the lane keeper driving into MetaDrive's cone taper instead "
+                             "(default out: cone_taper.npz)")
+    parser.add_argument("--steer-traces", action="store_true",
+                        help="record steering traces at 10-20 m/s instead (default out: "
+                             "steer_traces.npz)")
     args = parser.parse_args(argv)
+    if args.steer_traces:
+        out = args.out if args.out != DEFAULT_OUT else DEFAULT_OUT.with_name("steer_traces.npz")
+        data = record_steer_traces()
+        out.parent.mkdir(parents=True, exist_ok=True)
+        np.savez_compressed(out, **data)
+        print(f"wrote {out}")
+        return
+    if args.cone_taper:
+        out = args.out if args.out != DEFAULT_OUT else DEFAULT_OUT.with_name("cone_taper.npz")
+        data = record_cone_taper()
+        out.parent.mkdir(parents=True, exist_ok=True)
+        np.savez_compressed(out, **data)
+        print(f"wrote {out}")
+        return
     if args.brakes:
         out = args.out if args.out != DEFAULT_OUT else DEFAULT_OUT.with_name("brakes.npz")
         data = record_brakes()

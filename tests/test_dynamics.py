@@ -71,15 +71,22 @@ def _kinematics(x, y, heading, speed) -> dyn.Kinematics:
 # Calibration against every recorded MetaDrive trace
 
 
+TRACE_FILES = ("metadrive_ego_traces.npz", "steer_traces.npz")
+#: The steering traces at speed (``record_metadrive.py --steer-traces``).
+FAST_TRACE_NAMES = {"doublet_0.08_at_10ms", "doublet_0.05_at_15ms", "doublet_0.03_at_20ms",
+                    "lane_keep_1m_at_17ms"}
+
+
 @pytest.fixture(scope="module")
 def traces(metadrive_data):
-    path = metadrive_data / "metadrive_ego_traces.npz"
-    assert path.is_file(), f"{path} is missing (it is part of the repository)"
-    data = np.load(path)
     out: dict[str, dict[str, np.ndarray]] = {}
-    for key in data.files:
-        name, field = key.split("/", 1)
-        out.setdefault(name, {})[field] = data[key]
+    for file in TRACE_FILES:
+        path = metadrive_data / file
+        assert path.is_file(), f"{path} is missing (it is part of the repository)"
+        data = np.load(path)
+        for key in data.files:
+            name, field = key.split("/", 1)
+            out.setdefault(name, {})[field] = data[key]
     return out
 
 
@@ -117,7 +124,7 @@ def replay_errors(traces):
 
 
 def test_every_trace_is_replayed(replay_errors):
-    assert set(replay_errors) >= TRACE_NAMES
+    assert set(replay_errors) >= TRACE_NAMES | FAST_TRACE_NAMES
 
 
 def test_replay_matches_metadrive_on_every_trace(replay_errors):
@@ -127,6 +134,44 @@ def test_replay_matches_metadrive_on_every_trace(replay_errors):
         if not (s <= SPEED_RMS_TOL and h <= HEADING_RMS_TOL and p <= POSITION_RMS_TOL)
     ]
     assert not failures, "open-loop replay RMS errors too large:\n" + "\n".join(failures)
+
+
+def _fast_driver_steer(x, y, heading, origin, h0):
+    """The fast scripted driver's steering (``experiments.scripted_drivers``: 0.3 per m off the
+    lane centre, to the right, plus 2 per rad of heading to the right) on the recorded run's
+    straight lane, whose centre lies 1 m to the left of the start ``origin`` (heading ``h0``)."""
+    rel = np.array([x, y]) - origin
+    left = -math.sin(h0) * rel[0] + math.cos(h0) * rel[1]
+    return float(np.clip(0.3 * (1.0 - left) - 2.0 * (heading - h0), -1.0, 1.0)), 1.0 - left
+
+
+def test_closed_loop_lane_keeping_at_60kmh_matches_metadrive(traces):
+    """MetaDrive's car driven by the fast driver's lane keeping from 1 m off the lane centre at
+    60 km/h asks for a friction-limited turn (steering 0.3), which MetaDrive's car builds up over
+    0.3-0.4 s (``saturation_time_constant``). The same closed loop in SafeDrive, from the run-up
+    replayed open loop: measured 0.034 m RMS of the lateral offset over the 40 steps and a first
+    overshoot of 0.14 m against MetaDrive's 0.18; the model without that lag turned at once and
+    overshot 0.03 m (0.138 m RMS)."""
+    tr = traces["lane_keep_1m_at_17ms"]
+    actions, origin, h0 = tr["action"], tr["pos"][0], float(tr["heading"][0])
+    start = int(np.argmax(actions[:, 0] != 0.0))
+    ours, theirs = [], []
+    for t in range(start, actions.shape[0]):
+        steer, offset = _fast_driver_steer(*tr["pos"][t], tr["heading"][t], origin, h0)
+        assert abs(steer - actions[t, 0]) < 1e-5  # the law and frame of the recording
+        theirs.append(_fast_driver_steer(*tr["pos"][t + 1], tr["heading"][t + 1], origin, h0)[1])
+    kin = dyn.rest_kinematics(np.float32(origin[0]), np.float32(origin[1]), np.float32(h0))
+    run_up = _fields(rollout(kin, jnp.asarray(actions[:start], jnp.float32), EGO, PARAMS))
+    kin = dyn.Kinematics(**{k: jnp.asarray(v[-1]) for k, v in run_up.items()})
+    for t in range(start, actions.shape[0]):
+        steer, _ = _fast_driver_steer(float(kin.x), float(kin.y), float(kin.heading), origin, h0)
+        kin = step(kin, jnp.asarray([steer, actions[t, 1]], jnp.float32), EGO, PARAMS)
+        ours.append(_fast_driver_steer(float(kin.x), float(kin.y), float(kin.heading), origin,
+                                       h0)[1])
+    ours, theirs = np.asarray(ours), np.asarray(theirs)
+    assert theirs.min() < -0.1  # MetaDrive overshoots the centre
+    assert np.sqrt(np.mean((ours - theirs) ** 2)) < 0.06
+    assert abs(ours.min() - theirs.min()) < 0.08
 
 
 def test_turning_traces_actually_turn_and_move(traces, replay_errors):

@@ -129,6 +129,11 @@ class DynamicsParams:
       understeer_gradient: extra front-wheel angle per lateral acceleration, rad/(m/s^2).
       steer_time_constant: lag of the applied wheel angle behind the command, s.
       curvature_time_constant: lag of the path curvature behind its steady state, s.
+      saturation_time_constant: extra lag of the path curvature when the wheel angle asks for
+        more lateral acceleration than the tyres give, s: the lag is ``curvature_time_constant
+        + saturation_time_constant * r^2 / (1 + r^2)``, ``r`` the asked lateral acceleration
+        over the friction cap (MetaDrive's car takes 0.3-0.4 s to build a friction-limited
+        turn at 60 km/h, a small one at once).
       turn_drag: deceleration per yaw rate while turning, (m/s^2)/(rad/s).
       yaw_inertia_scale: the yaw moment of inertia over the mass is this times that of a
         uniform box of the vehicle's size, ``(length^2 + width^2) / 12`` (m^2).
@@ -146,6 +151,7 @@ class DynamicsParams:
     understeer_gradient: jax.Array
     steer_time_constant: jax.Array
     curvature_time_constant: jax.Array
+    saturation_time_constant: jax.Array
     turn_drag: jax.Array
     yaw_inertia_scale: jax.Array
 
@@ -161,13 +167,14 @@ def default_dynamics_params() -> DynamicsParams:
         brake_slide_slope=f(0.3464),
         brake_cap_ratio=f(2.0073),
         lateral_friction_ratio=f(1.0),
-        wheelbase_scale=f(1.0304),
-        slip_arm_scale=f(0.8495),
-        understeer_gradient=f(1.01e-4),
-        steer_time_constant=f(0.0595),
-        curvature_time_constant=f(0.0345),
-        turn_drag=f(0.0956),
-        yaw_inertia_scale=f(4.433),
+        wheelbase_scale=f(1.0308),
+        slip_arm_scale=f(0.8425),
+        understeer_gradient=f(1.097e-4),
+        steer_time_constant=f(0.0786),
+        curvature_time_constant=f(1e-6),
+        saturation_time_constant=f(0.2726),
+        turn_drag=f(0.1021),
+        yaw_inertia_scale=f(4.421),
     )
 
 
@@ -289,18 +296,28 @@ def longitudinal_accel(speed: jax.Array, throttle_brake: jax.Array, spec: Vehicl
     return jnp.where(engine_on, throttle * spec.max_accel, -decel)
 
 
-def steady_curvature(steer: jax.Array, speed: jax.Array, spec: VehicleSpec,
-                     params: DynamicsParams) -> jax.Array:
-    """Steady-state path curvature (1/m) of the centre at wheel angle ``steer`` (rad) and
-    ``speed`` (m/s): bicycle geometry, understeer, then the lateral friction limit."""
+def asked_curvature(steer: jax.Array, speed: jax.Array, spec: VehicleSpec,
+                    params: DynamicsParams) -> jax.Array:
+    """Path curvature (1/m) of the centre that wheel angle ``steer`` (rad) asks for at ``speed``
+    (m/s): bicycle geometry and understeer, before the lateral friction limit."""
     wheelbase = spec.wheelbase * params.wheelbase_scale
     slip_arm = spec.rear_axle * params.slip_arm_scale
     tan_steer = jnp.tan(steer)
     cos_beta = jax.lax.rsqrt(1.0 + jnp.square(slip_arm * tan_steer / wheelbase))
-    curvature = tan_steer * cos_beta / (wheelbase + params.understeer_gradient * jnp.square(speed))
-    max_lateral = params.lateral_friction_ratio * spec.wheel_friction * GRAVITY
-    limit = max_lateral / jnp.maximum(jnp.square(speed), 1e-3)
-    return jnp.clip(curvature, -limit, limit)
+    return tan_steer * cos_beta / (wheelbase + params.understeer_gradient * jnp.square(speed))
+
+
+def max_lateral_accel(spec: VehicleSpec, params: DynamicsParams) -> jax.Array:
+    """The lateral friction cap, m/s^2."""
+    return params.lateral_friction_ratio * spec.wheel_friction * GRAVITY
+
+
+def steady_curvature(steer: jax.Array, speed: jax.Array, spec: VehicleSpec,
+                     params: DynamicsParams) -> jax.Array:
+    """Steady-state path curvature (1/m) of the centre at wheel angle ``steer`` (rad) and
+    ``speed`` (m/s): ``asked_curvature`` within the lateral friction limit."""
+    limit = max_lateral_accel(spec, params) / jnp.maximum(jnp.square(speed), 1e-3)
+    return jnp.clip(asked_curvature(steer, speed, spec, params), -limit, limit)
 
 
 def yaw_inertia_ratio(spec: VehicleSpec, params: DynamicsParams) -> jax.Array:
@@ -337,8 +354,8 @@ def step_vehicle(kin: Kinematics, action: jax.Array, spec: VehicleSpec,
     n = params.n_substeps
     h = params.dt / n
     steer_gain = -jnp.expm1(-h / params.steer_time_constant)
-    curvature_gain = -jnp.expm1(-h / params.curvature_time_constant)
     slip_arm = spec.rear_axle * params.slip_arm_scale
+    max_lateral = max_lateral_accel(spec, params)
     step_distance = travel_speed * h
 
     x, y, heading, steer, curvature = kin.x, kin.y, kin.heading, kin.steer, kin.curvature
@@ -354,8 +371,14 @@ def step_vehicle(kin: Kinematics, action: jax.Array, spec: VehicleSpec,
         heading_change = heading_change + d_heading
         sub_speed = speed0 + (speed1 - speed0) * ((i + 1) / n)
         steer = steer + steer_gain * (steer_cmd - steer)
-        target = steady_curvature(steer, sub_speed, spec, params)
-        curvature = curvature + curvature_gain * (target - curvature)
+        asked = asked_curvature(steer, sub_speed, spec, params)
+        sub_speed_sq = jnp.square(sub_speed)
+        limit = max_lateral / jnp.maximum(sub_speed_sq, 1e-3)
+        excess_sq = jnp.square(asked * sub_speed_sq / max_lateral)
+        time_constant = (params.curvature_time_constant
+                         + params.saturation_time_constant * excess_sq / (1.0 + excess_sq))
+        curvature_gain = -jnp.expm1(-h / time_constant)
+        curvature = curvature + curvature_gain * (jnp.clip(asked, -limit, limit) - curvature)
 
     # Kinetic energy moves between translation and yaw: v^2 + k w^2 is kept, w = v * curvature.
     k = yaw_inertia_ratio(spec, params)
