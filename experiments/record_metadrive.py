@@ -821,6 +821,12 @@ def traffic_summary(d) -> dict:
         **follow)
 
 
+def _save(out: Path, data: dict) -> None:
+    out.parent.mkdir(parents=True, exist_ok=True)
+    np.savez_compressed(out, **data)
+    print(f"wrote {out}")
+
+
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--out", type=Path, default=DEFAULT_OUT,
@@ -847,27 +853,15 @@ def main(argv=None) -> None:
                         help="record steering traces at 10-20 m/s instead (default out: "
                              "steer_traces.npz)")
     args = parser.parse_args(argv)
-    if args.steer_traces:
-        out = args.out if args.out != DEFAULT_OUT else DEFAULT_OUT.with_name("steer_traces.npz")
-        data = record_steer_traces()
-        out.parent.mkdir(parents=True, exist_ok=True)
-        np.savez_compressed(out, **data)
-        print(f"wrote {out}")
-        return
-    if args.cone_taper:
-        out = args.out if args.out != DEFAULT_OUT else DEFAULT_OUT.with_name("cone_taper.npz")
-        data = record_cone_taper()
-        out.parent.mkdir(parents=True, exist_ok=True)
-        np.savez_compressed(out, **data)
-        print(f"wrote {out}")
-        return
-    if args.brakes:
-        out = args.out if args.out != DEFAULT_OUT else DEFAULT_OUT.with_name("brakes.npz")
-        data = record_brakes()
-        out.parent.mkdir(parents=True, exist_ok=True)
-        np.savez_compressed(out, **data)
-        print(f"wrote {out}")
-        return
+    # Modes that record one file and print only where it went: flag -> (default file, recorder).
+    simple_modes = {"steer_traces": ("steer_traces.npz", record_steer_traces),
+                    "cone_taper": ("cone_taper.npz", record_cone_taper),
+                    "brakes": ("brakes.npz", record_brakes)}
+    for flag, (default_name, recorder) in simple_modes.items():
+        if getattr(args, flag):
+            out = args.out if args.out != DEFAULT_OUT else DEFAULT_OUT.with_name(default_name)
+            _save(out, recorder())
+            return
     if args.brake_creep:
         for throttle, back in probe_brake_creep().items():
             print(f"throttle {throttle:+.2f} held at rest: {1000 * back:+.2f} mm per step backwards")
@@ -875,10 +869,9 @@ def main(argv=None) -> None:
     if args.ramp_lines:
         out = args.out if args.out != DEFAULT_OUT else DEFAULT_OUT.with_name("ramp_lines.npz")
         data = record_ramp_lines()
-        out.parent.mkdir(parents=True, exist_ok=True)
-        np.savez_compressed(out, **data)
-        print(f"wrote {out}: {len(data['block_id'])} ramp blocks "
-              f"({int((data['block_id'] == 'r').sum())} in-ramps)")
+        _save(out, data)
+        print(f"{len(data['block_id'])} ramp blocks ({int((data['block_id'] == 'r').sum())} "
+              f"in-ramps)")
         return
     if args.traffic:
         out = args.out if args.out != DEFAULT_OUT else DEFAULT_OUT.with_name("traffic.npz")
@@ -887,9 +880,7 @@ def main(argv=None) -> None:
                 data = {k: f[k] for k in f.files}
         else:
             data = {**record_traffic(), **record_follow()}
-            out.parent.mkdir(parents=True, exist_ok=True)
-            np.savez_compressed(out, **data)
-            print(f"wrote {out}")
+            _save(out, data)
         for key, value in traffic_summary(data).items():
             print(f"{key}: {value:.3f}" if isinstance(value, float) else f"{key}: {value}")
         return
