@@ -120,6 +120,11 @@ class Hyperparams:
       entropy_coef: weight of the policy entropy bonus.
       max_grad_norm: global gradient-norm clip, per network.
       init_log_std: initial log standard deviation of the Gaussian policy.
+      init_throttle_mean: initial mean of the policy's throttle/brake action (the env's
+        ``throttle_action`` entry; envs without one start every mean at 0). At 0, a zero-mean
+        Gaussian throttle brakes on balance in SafeDrive (as in MetaDrive, a unit of brake
+        decelerates 6-16 times as hard as a unit of throttle accelerates), so the car stands;
+        0.5 starts it rolling forward on average.
       lambda_s_init: initial short-term multiplier.
       lambda_l_init: initial long-term multiplier.
       alpha_s: short-term dual step size.
@@ -156,6 +161,7 @@ class Hyperparams:
     entropy_coef: Any = 0.0
     max_grad_norm: Any = 0.5
     init_log_std: Any = -0.5
+    init_throttle_mean: Any = 0.5
     lambda_s_init: Any = 2.0
     lambda_l_init: Any = 0.1
     alpha_s: Any = 0.0
@@ -176,7 +182,7 @@ HYPERPARAM_NAMES = tuple(f.name for f in dataclasses.fields(Hyperparams))
 #: Hyperparameters added after run folders of the same format were written, with the value such
 #: a folder's run used: a run without the field resumes, and is evaluated, as it was trained.
 HYPERPARAMS_BEFORE_THEIR_FIELD = {"exit_cost_scale": 1.0, "final_log_std": math.inf,
-                                  "log_std_anneal_steps": 1e7}
+                                  "log_std_anneal_steps": 1e7, "init_throttle_mean": 0.0}
 
 # Allowed range of each float: (low, high, low_inclusive, high_inclusive).
 HYPERPARAM_RANGES: dict[str, tuple[float, float, bool, bool]] = {
@@ -189,6 +195,7 @@ HYPERPARAM_RANGES: dict[str, tuple[float, float, bool, bool]] = {
     "entropy_coef": (0.0, math.inf, True, False),
     "max_grad_norm": (0.0, math.inf, False, False),
     "init_log_std": (-10.0, 2.0, True, True),
+    "init_throttle_mean": (-1.0, 1.0, True, True),
     "lambda_s_init": (0.0, math.inf, True, False),
     "lambda_l_init": (0.0, math.inf, True, False),
     "alpha_s": (0.0, math.inf, True, False),

@@ -102,14 +102,23 @@ def make_networks(config: StaticConfig, action_size: int) -> Networks:
 
 def init_network_params(
     networks: Networks, key: jax.Array, observation_size: int, action_size: int,
-    init_log_std: jax.Array,
+    init_log_std: jax.Array, init_action_mean: jax.Array | None = None,
 ) -> NetworkParams:
-    """Fresh parameters; ``init_log_std`` may be traced (it is a sweepable hyperparameter)."""
+    """Fresh parameters; ``init_log_std`` may be traced (it is a sweepable hyperparameter).
+
+    ``init_action_mean`` (A,), may be traced: the bias of the policy mean's output layer, so the
+    policy starts with (about) this mean, the output weights being small; zeros if ``None``."""
     k_pi, k_v, k_c, k_b = jax.random.split(key, 4)
     obs = jnp.zeros((observation_size,), jnp.float32)
     window = jnp.zeros((networks.window_states * observation_size,), jnp.float32)
+    policy_mean = networks.policy_mean.init(k_pi, obs)
+    if init_action_mean is not None:
+        layers = policy_mean["params"]
+        last = max(layers, key=lambda name: int(name.rsplit("_", 1)[1]))
+        bias = jnp.broadcast_to(jnp.asarray(init_action_mean, jnp.float32), (action_size,))
+        policy_mean = {"params": {**layers, last: {**layers[last], "bias": bias}}}
     return NetworkParams(
-        policy_mean=networks.policy_mean.init(k_pi, obs),
+        policy_mean=policy_mean,
         policy_log_std=jnp.full((action_size,), init_log_std, dtype=jnp.float32),
         value=networks.value.init(k_v, obs),
         cost_value=networks.cost_value.init(k_c, obs),

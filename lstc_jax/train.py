@@ -84,6 +84,8 @@ HYPER_HELP = {
     "entropy_coef": "entropy bonus weight",
     "max_grad_norm": "gradient norm clip per network",
     "init_log_std": "initial log std of the Gaussian policy",
+    "init_throttle_mean": "initial mean of the policy's throttle/brake action (0: zero-mean "
+                          "start, which brakes on balance)",
     "lambda_s_init": "initial short-term multiplier",
     "lambda_l_init": "initial long-term multiplier",
     "alpha_s": "short-term dual step size",

@@ -265,13 +265,22 @@ class OnPolicyTrainer:
         fact) once ``init`` has been traced, ``None`` before."""
         return self._reports_feasibility
 
+    def initial_action_mean(self, hparams: Hyperparams) -> jax.Array:
+        """(A,): ``init_throttle_mean`` at the env's ``throttle_action`` entry, 0 elsewhere (and
+        everywhere for an env that names no throttle)."""
+        mean = jnp.zeros((self.env.action_size,), jnp.float32)
+        throttle = getattr(self.env, "throttle_action", None)
+        if throttle is None:
+            return mean
+        return mean.at[throttle].set(hparams.init_throttle_mean)
+
     # ------------------------------------------------------------------------ implementations
     def init_impl(self, key: jax.Array, hparams: Hyperparams, env_params: Any) -> TrainState:
         config = self.config
         key_net, key_env = jax.random.split(key)
         params = networks.init_network_params(
             self.networks, key_net, self.env.observation_size, self.env.action_size,
-            hparams.init_log_std,
+            hparams.init_log_std, self.initial_action_mean(hparams),
         )
         template = make_optimizer(1.0, 1.0)  # optax states do not depend on the step sizes
         opt_states = OptimizerStates(

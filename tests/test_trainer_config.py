@@ -154,3 +154,44 @@ def test_device_meshes_name_the_flag_and_need_an_even_split():
     if visible > 1:
         with pytest.raises(ValueError, match="must be a multiple of --devices"):
             sharding.env_mesh(visible, visible * 3 + 1)
+
+
+def test_the_policy_starts_at_init_throttle_mean_on_the_envs_throttle_only():
+    """The policy mean's output bias: ``init_throttle_mean`` at the env's ``throttle_action``
+    (SafeDrive: [steering, throttle]), 0 elsewhere, and 0 everywhere for an env naming none."""
+    from types import SimpleNamespace
+
+    from envs.safedrive.env import SafeDriveEnv
+    from lstc_jax import networks
+    from lstc_jax.trainer import OnPolicyTrainer
+
+    nets = networks.make_networks(StaticConfig(), 2)
+    obs = jnp.linspace(0.0, 1.0, 49)
+    hp = hyperparams_as_float32(Hyperparams(init_throttle_mean=0.5))
+    for env, expected in ((SafeDriveEnv, [0.0, 0.5]),
+                          (SimpleNamespace(action_size=2), [0.0, 0.0])):
+        bias = OnPolicyTrainer.initial_action_mean(SimpleNamespace(env=env), hp)
+        params = networks.init_network_params(nets, jax.random.key(3), 49, 2, -0.5, bias)
+        mean, _ = nets.policy(params, obs)
+        assert jnp.allclose(mean, jnp.asarray(expected), atol=0.05), (env, mean)
+    with pytest.raises(ValueError, match="init_throttle_mean"):
+        validate_hyperparams(Hyperparams(init_throttle_mean=1.5))
+
+
+def test_a_zero_mean_throttle_brakes_the_ego_on_balance_and_half_throttle_does_not():
+    """Why the throttle starts at 0.5: under the initial policy's noise (std exp(-0.5)), a
+    zero-mean throttle decelerates SafeDrive's ego on average, for every brake force it may
+    draw (MetaDrive's brake is 6-16 times as strong per unit as its throttle), so an untrained
+    policy stands still; a mean of 0.5 accelerates the traces' car."""
+    from envs.safedrive import dynamics
+
+    noise = jax.random.normal(jax.random.key(0), (20000,)) * jnp.exp(-0.5)
+    throttle = jnp.clip(noise, -1, 1)
+    params = dynamics.default_dynamics_params()
+    for brake_force in (80.0, 89.46, 180.0):
+        spec = dynamics.ego_spec(brake_force=brake_force)
+        at_zero = dynamics.longitudinal_accel(jnp.float32(5.0), throttle, spec, params).mean()
+        assert at_zero < -2.0, (brake_force, at_zero)
+    spec = dynamics.ego_spec()
+    half = jnp.clip(noise + 0.5, -1, 1)
+    assert dynamics.longitudinal_accel(jnp.float32(5.0), half, spec, params).mean() > 0.0

@@ -59,6 +59,8 @@ class SafeDriveEnv(Environment[State, EnvParams]):
 
     observation_size = OBS_SIZE
     action_size = 2
+    #: index of the throttle/brake entry of the action (a learner may start it away from 0)
+    throttle_action = 1
 
     def __init__(self, config: EnvConfig | None = None):
         self.config = config if config is not None else EnvConfig()
