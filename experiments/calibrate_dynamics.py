@@ -50,13 +50,14 @@ LOG_FITTED = ("wheelbase_scale", "slip_arm_scale", "steer_time_constant", "curva
 SPEED_SCALE, HEADING_SCALE, POSITION_SCALE = 0.5, 0.05, 2.0
 
 
-def load_traces(path: Path) -> dict[str, dict[str, np.ndarray]]:
-    """Returns {trace name: {field: array}} from the npz file of ``<trace>/<field>`` keys."""
-    data = np.load(path)
+def load_traces(*paths: Path) -> dict[str, dict[str, np.ndarray]]:
+    """Returns {trace name: {field: array}} from npz files of ``<trace>/<field>`` keys."""
     traces: dict[str, dict[str, np.ndarray]] = {}
-    for key in data.files:
-        name, field = key.split("/", 1)
-        traces.setdefault(name, {})[field] = data[key]
+    for path in paths:
+        with np.load(path) as data:
+            for key in data.files:
+                name, field = key.split("/", 1)
+                traces.setdefault(name, {})[field] = data[key]
     return dict(sorted(traces.items()))
 
 
@@ -313,7 +314,7 @@ def main() -> None:
     parser.add_argument("--no-fit", action="store_true", help="only print the table for the "
                         "current default_dynamics_params()")
     args = parser.parse_args()
-    traces = {name: trace for path in args.traces for name, trace in load_traces(path).items()}
+    traces = load_traces(*args.traces)
 
     measured = measure_longitudinal(traces)
     print("## Longitudinal constants read off the traces\n")

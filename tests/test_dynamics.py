@@ -79,15 +79,12 @@ FAST_TRACE_NAMES = {"doublet_0.08_at_10ms", "doublet_0.05_at_15ms", "doublet_0.0
 
 @pytest.fixture(scope="module")
 def traces(metadrive_data):
-    out: dict[str, dict[str, np.ndarray]] = {}
-    for file in TRACE_FILES:
-        path = metadrive_data / file
+    from experiments.calibrate_dynamics import load_traces
+
+    paths = [metadrive_data / file for file in TRACE_FILES]
+    for path in paths:
         assert path.is_file(), f"{path} is missing (it is part of the repository)"
-        data = np.load(path)
-        for key in data.files:
-            name, field = key.split("/", 1)
-            out.setdefault(name, {})[field] = data[key]
-    return out
+    return load_traces(*paths)
 
 
 @pytest.fixture(scope="module")
