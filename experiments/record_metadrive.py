@@ -88,6 +88,8 @@ from pathlib import Path
 import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
+if str(REPO) not in sys.path:  # run as a script: make experiments.* importable
+    sys.path.insert(0, str(REPO))
 DEFAULT_OUT = REPO / "tests" / "data" / "metadrive" / "contacts.npz"
 
 KINDS = ("car", "barrier", "cone")
@@ -137,9 +139,13 @@ def make_env(blocks: str = "SSS", lanes: int = NUM_LANES, vehicle_model: str | N
     ))
 
 
+def first_block_lane(env, lane: int):
+    """Lane ``lane`` (0: leftmost) of the probe map's first Straight block."""
+    return env.current_map.road_network.graph[">>>"]["1S0_0_"][lane]
+
+
 def lane_y(env, lane: int) -> float:
-    road = env.current_map.road_network.graph[">>>"]["1S0_0_"]
-    return float(road[lane].position(OBJECT_X - 50.0, 0.0)[1])
+    return float(first_block_lane(env, lane).position(OBJECT_X - 50.0, 0.0)[1])
 
 
 def spawn_object(env, kind: str, y: float):
@@ -431,8 +437,6 @@ FOLLOW_START_GAP, FOLLOW_STEPS, FOLLOW_TAIL = 60.0, 500, 100
 def make_paper_env(start_seed: int, num_maps: int):
     """``transfer_to_metadrive.make_env`` (the paper's setting), with the ego free to stand off
     the road (``out_of_road_done=False``)."""
-    if str(REPO) not in sys.path:
-        sys.path.insert(0, str(REPO))
     from experiments.transfer_to_metadrive import make_env as make_transfer_env
 
     return make_transfer_env(start_seed, num_maps, out_of_road_done=False)
@@ -699,7 +703,6 @@ def record_cone_taper() -> dict:
     ``brake_force`` () N*s of the ego."""
     from metadrive.component.static_object.traffic_object import TrafficCone
 
-    sys.path.insert(0, str(REPO))
     from experiments.scripted_drivers import lane_keeper
 
     env = make_env("SSSS", lanes=TAPER_LANES)
@@ -707,7 +710,7 @@ def record_cone_taper() -> dict:
     try:
         for phase in TAPER_PHASES:
             env.reset(seed=0)
-            lane = env.current_map.road_network.graph[">>>"]["1S0_0_"][TAPER_LANES - 1]
+            lane = first_block_lane(env, TAPER_LANES - 1)
             ego = env.agent
             cone_along = [TAPER_CENTRE + phase + a for a in TAPER_CONE_ALONG]
             for along, across in zip(cone_along, TAPER_CONE_ACROSS):
@@ -752,7 +755,7 @@ def record_cone_taper() -> dict:
 #: ``lane_keep``: the fast scripted driver's lane keeping from the offset, once at speed.
 STEER_RUNS = (("doublet_0.08_at_10ms", 10.0, 0.08, 0.0), ("doublet_0.05_at_15ms", 15.0, 0.05, 0.0),
               ("doublet_0.03_at_20ms", 20.0, 0.03, 0.0), ("lane_keep_1m_at_17ms", 60 / 3.6, 0.0, 1.0))
-DOUBLET_STEPS, STEER_AFTER_STEPS = 10, 40
+DOUBLET_STEPS, STEER_HOLD_STEPS, STEER_AFTER_STEPS = 10, 10, 40
 
 
 def record_steer_traces() -> dict:
@@ -762,7 +765,6 @@ def record_steer_traces() -> dict:
     five-lane road (its centre, or ``offset`` m to the right of it, heading along the lane) at
     full throttle up to the speed, held for 1 s, then the run's steering while the speed is held,
     for STEER_AFTER_STEPS steps. Leaving the road does not end these runs."""
-    sys.path.insert(0, str(REPO))
     from experiments.scripted_drivers import fast
 
     env = make_env("SSSSSS", out_of_road_done=False, on_continuous_line_done=False)
@@ -771,18 +773,19 @@ def record_steer_traces() -> dict:
         for name, speed, amplitude, offset in STEER_RUNS:
             env.reset(seed=0)
             ego = env.agent
-            lane = env.current_map.road_network.graph[">>>"]["1S0_0_"][OBJECT_LANE]
+            lane = first_block_lane(env, OBJECT_LANE)
             x, y = lane.position(5.0, offset)
             ego.reset(position=(float(x), float(y)), heading=float(lane.heading_theta_at(5.0)))
             obs, *_ = env.step([0.0, 0.0])
             pos, heading, speeds, actions = [list(ego.position)], [ego.heading_theta], [ego.speed], []
             cruising = None  # the step the speed was reached on
-            while cruising is None or len(actions) < cruising + 10 + STEER_AFTER_STEPS:
+            steps_after_cruise = STEER_HOLD_STEPS + STEER_AFTER_STEPS
+            while cruising is None or len(actions) < cruising + steps_after_cruise:
                 if cruising is None and ego.speed >= speed - 0.3:
                     cruising = len(actions)
                 throttle = 1.0 if cruising is None else throttle_for(ego.speed, speed)
                 steer = 0.0
-                k = -1 if cruising is None else len(actions) - cruising - 10  # steering step
+                k = -1 if cruising is None else len(actions) - cruising - STEER_HOLD_STEPS
                 if k >= 0 and amplitude:
                     steer = amplitude if k < DOUBLET_STEPS else (
                         -amplitude if k < 2 * DOUBLET_STEPS else 0.0)
@@ -794,12 +797,11 @@ def record_steer_traces() -> dict:
                 pos.append(list(ego.position))
                 heading.append(ego.heading_theta)
                 speeds.append(ego.speed)
-            t = len(actions)
             out.update({f"{name}/pos": np.asarray(pos, np.float64),
                         f"{name}/heading": np.asarray(heading, np.float64),
                         f"{name}/speed": np.asarray(speeds, np.float64),
                         f"{name}/action": np.asarray(actions, np.float64)})
-            print(f"{name}: {t} steps, lateral travel "
+            print(f"{name}: {len(actions)} steps, lateral travel "
                   f"{np.ptp(np.asarray(pos)[:, 1]):.2f} m, peak heading "
                   f"{np.max(np.abs(heading)):.3f} rad", flush=True)
     finally:
