@@ -150,6 +150,10 @@ class Hyperparams:
         the learned log std unbounded, as the paper does.
       log_std_anneal_steps: env steps over which that bound falls (unused at ``final_log_std``
         ``inf``).
+      dual_anneal_steps: env steps over which both dual step sizes (``alpha_l``, ``alpha_s``;
+        K_i of the pid optimiser) fall linearly to 0, as the learning rates do over
+        ``lr_anneal_steps``: the two-timescale schedule of RCPO (Tessler et al., 2019), whose
+        multiplier settles as the policy does. 0, the default, holds them constant (the paper).
     """
 
     learning_rate: Any = 3e-4
@@ -175,6 +179,7 @@ class Hyperparams:
     lr_anneal_steps: Any = 1e7
     final_log_std: Any = math.inf
     log_std_anneal_steps: Any = 1e7
+    dual_anneal_steps: Any = 0.0
 
 
 HYPERPARAM_NAMES = tuple(f.name for f in dataclasses.fields(Hyperparams))
@@ -182,7 +187,8 @@ HYPERPARAM_NAMES = tuple(f.name for f in dataclasses.fields(Hyperparams))
 #: Hyperparameters added after run folders of the same format were written, with the value such
 #: a folder's run used: a run without the field resumes, and is evaluated, as it was trained.
 HYPERPARAMS_BEFORE_THEIR_FIELD = {"exit_cost_scale": 1.0, "final_log_std": math.inf,
-                                  "log_std_anneal_steps": 1e7, "init_throttle_mean": 0.0}
+                                  "log_std_anneal_steps": 1e7, "init_throttle_mean": 0.0,
+                                  "dual_anneal_steps": 0.0}
 
 # Allowed range of each float: (low, high, low_inclusive, high_inclusive).
 HYPERPARAM_RANGES: dict[str, tuple[float, float, bool, bool]] = {
@@ -209,6 +215,7 @@ HYPERPARAM_RANGES: dict[str, tuple[float, float, bool, bool]] = {
     "lr_anneal_steps": (0.0, math.inf, True, False),
     "final_log_std": (-10.0, math.inf, True, True),
     "log_std_anneal_steps": (0.0, math.inf, True, False),
+    "dual_anneal_steps": (0.0, math.inf, True, False),
 }
 
 

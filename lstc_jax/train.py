@@ -101,6 +101,8 @@ HYPER_HELP = {
     "final_log_std": "bound on the policy's log std after log_std_anneal_steps, falling "
                      "linearly from init_log_std (inf: unbounded, the paper)",
     "log_std_anneal_steps": "env steps over which the log std bound falls to final_log_std",
+    "dual_anneal_steps": "env steps over which both dual step sizes fall linearly to 0 "
+                         "(0: constant, the paper)",
 }
 RUN_HELP = {
     "env": "environment (SafeDrive-v1, SafeDrive-v0, gymnax:<id>, probe:<name>)",

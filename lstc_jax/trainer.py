@@ -119,9 +119,10 @@ def learner_costs(cost: jax.Array, out_of_road: jax.Array, exit_cost_scale: jax.
 
 
 def learning_rate_scale(env_steps: jax.Array, anneal_steps: jax.Array) -> jax.Array:
-    """The factor () on every network's learning rate after ``env_steps`` training steps: linear
-    from 1 at step 0 to 0 at ``anneal_steps`` (OmniSafe's ``linear_lr_decay``, CleanRL's
-    ``anneal_lr``); 1 throughout where ``anneal_steps`` is 0."""
+    """The factor () on every network's learning rate (over ``lr_anneal_steps``) and on the dual
+    step sizes (over ``dual_anneal_steps``) after ``env_steps`` training steps: linear from 1 at
+    step 0 to 0 at ``anneal_steps`` (OmniSafe's ``linear_lr_decay``, CleanRL's ``anneal_lr``); 1
+    throughout where ``anneal_steps`` is 0."""
     progress = env_steps.astype(jnp.float32) / jnp.maximum(anneal_steps, 1.0)
     return jnp.where(anneal_steps > 0, jnp.clip(1.0 - progress, 0.0, 1.0), 1.0)
 
@@ -377,12 +378,13 @@ class OnPolicyTrainer:
             episode_cost = dual.episode_cost_estimate(
                 sums["cost"], episode_window.count, hp.cost_limit)
         dual_l, dual_s = train_state.dual_l, train_state.dual_s
+        dual_scale = learning_rate_scale(train_state.env_steps, hp.dual_anneal_steps)
         if self.long_term:
-            dual_l = dual.dual_step(dual_l, episode_cost - hp.cost_limit, hp.alpha_l,
+            dual_l = dual.dual_step(dual_l, episode_cost - hp.cost_limit, hp.alpha_l * dual_scale,
                                     config.dual_optimizer, hp.pid_kp, hp.pid_kd, hp.lambda_max)
         if self.short_term:
-            dual_s = dual.dual_step(dual_s, short.violation, hp.alpha_s, config.dual_optimizer,
-                                    hp.pid_kp, hp.pid_kd, hp.lambda_max)
+            dual_s = dual.dual_step(dual_s, short.violation, hp.alpha_s * dual_scale,
+                                    config.dual_optimizer, hp.pid_kp, hp.pid_kd, hp.lambda_max)
         lambda_l, lambda_s = dual_l.value, dual_s.value
 
         batch = Batch(

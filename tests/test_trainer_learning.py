@@ -225,6 +225,39 @@ def test_scaling_the_exit_cost_stops_a_lagrangian_learner_from_bailing_out():
     assert outcome[10.0]["episode_cost"] > 4.0, outcome
 
 
+def test_dual_step_sizes_anneal_linearly_to_zero():
+    """``dual_anneal_steps`` = 2 iterations with the paper's plain step (sgd): each logged
+    lambda_l is ``max(0, lambda + alpha * scale * (J_c - b))`` by hand, with ``scale`` 1, 0.5, 0
+    and 0 in the four updates; lambda_l moves in the first two and stays in the last two. The
+    same run at 0 (the default) keeps moving it."""
+    env = BailOutProbe()
+    config = StaticConfig(algo="ppo_lag", num_envs=32, rollout_length=16, num_epochs=4,
+                          num_minibatches=4, dual_optimizer="sgd")
+    trainer = make_trainer(config, env, env.default_params)
+    batch = config.batch_size
+    step = jax.jit(trainer.iteration_impl)
+    init_key, loop_key = run_keys(0)
+    lambdas = {}
+    for anneal in (2.0 * batch, 0.0):
+        hparams = Hyperparams(cost_limit=0.0, lambda_l_init=1.0, alpha_l=0.5,
+                              dual_anneal_steps=anneal)
+        state = trainer.init(init_key, hparams)
+        previous, got = 1.0, []
+        for i, scale in enumerate([1.0, 0.5, 0.0, 0.0]):
+            state, metrics = step(state, iteration_key(loop_key, i), trainer.env_params)
+            j_c = float(metrics["long_term_episode_cost"])
+            scale = scale if anneal else 1.0
+            expected = max(0.0, previous + 0.5 * scale * (j_c - 0.0))
+            np.testing.assert_allclose(float(metrics["lambda_l"]), expected, rtol=1e-5)
+            previous = float(metrics["lambda_l"])
+            got.append(previous)
+        lambdas[anneal] = got
+    annealed, constant = lambdas[2.0 * batch], lambdas[0.0]
+    assert annealed[0] > 1.0 and annealed[1] > annealed[0], annealed  # the probe's exits cost
+    assert annealed[3] == annealed[2] == annealed[1], annealed
+    assert constant[3] > constant[2] > constant[1], constant
+
+
 @settings(max_examples=50, deadline=None)
 @given(st.lists(st.tuples(st.floats(0.0, 3.0, width=32, allow_subnormal=False), st.booleans()),
                 min_size=1, max_size=20),
