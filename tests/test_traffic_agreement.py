@@ -33,16 +33,19 @@ def test_follow_gaps_match_metadrive(recorded):
 
 
 @pytest.mark.slow
-def test_traffic_alone_drives_at_metadrives_speed(recorded):
+def test_traffic_alone_drives_and_changes_lanes_as_metadrives(recorded):
     """Every block's cars started at once, the ego parked off the map: SafeDrive-v1's moving
-    cars against MetaDrive's on its maps 1000-1039 (26.7 km/h, moving 95% of the time).
-    Measured: 23.9 km/h and 89%. The lane changes per 100 m (0.23 against 0.32) miss the issue's
-    15% and are reported in the README, not asserted."""
+    cars (256 envs, about 2,500 cars) against MetaDrive's on its maps 1000-1039 (26.7 km/h,
+    moving 95% of the time, 0.321 lane crossings per 100 m driven). Measured: 24.4 km/h, 92%
+    and 0.293 (-9%). Before overtaking was allowed on the approach to a junction and the
+    target lane's gaps counted vehicles by their centre, as MetaDrive's IDM does: 0.252 (-22%),
+    outside the 15% band asserted here."""
     env = envs.make("SafeDrive-v1")
     params = env.make_params(traffic_density=0.12, accident_prob=0.8)
-    ours = traffic_stats.statistics(*traffic_stats.rollout(env, params, 64, 1000, 11), 200,
+    ours = traffic_stats.statistics(*traffic_stats.rollout(env, params, 256, 1000, 11), 200,
                                     float(params.dynamics.dt))
     theirs = record_metadrive.traffic_summary(recorded)
     assert abs(ours["moving_speed_kmh"] / theirs["moving_speed_kmh"] - 1.0) < 0.15
     assert abs(ours["moving_share"] - theirs["moving_share"]) < 0.10
+    assert abs(ours["lane_crossings_per_100m"] / theirs["lane_changes_per_100m"] - 1.0) < 0.15
     assert ours["overlapping_pair_steps"] == 0

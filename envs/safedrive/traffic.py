@@ -472,15 +472,16 @@ def step_traffic(traffic: TrafficState, objects: StaticObjects, road: RoadMap, e
     front_dist, front_speed = _nearest(jnp.where(in_front & own, ahead, jnp.inf), speed)
     # The end of a lane that stops (a merge lane) is a wall; so is a junction conflict.
     stop_dist = plan.stop - own_pos
-    # A car holds one junction lane from its request to its exit: no overtaking inside a
-    # junction or within LOOK_AHEAD of one (a change takes at least 14 m of driving). Chain
-    # maps (``junctions`` False) have no junction lanes.
-    near_junction = jnp.zeros(K, bool)
+    # No overtaking inside a junction: the reservation holds the car's junction lane, and a car
+    # that changed lanes there overlapped others (15 pair-steps in 128 envs x 1000 steps).
+    # Approaching one it may (MetaDrive's IDM checks neither); its request follows its new lane.
+    # Chain maps (``junctions`` False) have no junction lanes.
+    in_junction = jnp.zeros(K, bool)
     if junctions:
         dist_to_next = plan.start[:, 2] - own_pos
         occupied, request = junction_lanes(road, plan, traffic.target_lane, dist_to_next,
                                            traffic.valid, active)
-        near_junction = (occupied >= 0) | (request >= 0)
+        in_junction = occupied >= 0
         stop_dist, front_dist, front_speed = _junction_rules(
             road, plan, traffic, own_pos, dist_to_next, occupied, request, w, hw, in_front & own,
             stop_dist, front_dist, front_speed, ego, dyn_params)
@@ -501,11 +502,21 @@ def step_traffic(traffic: TrafficState, objects: StaticObjects, road: RoadMap, e
             return jnp.zeros(candidate.shape, bool)
         return road_goes_on & lane_ends(road, traffic.seg, candidate)
 
+    # The gaps of a lane a car may move to count the vehicles whose centre is in that lane, as
+    # MetaDrive's IDM finds them (``obj.lane``, one lane per vehicle); a car changing lanes
+    # claims both lanes only as a leader (``own`` above). Static obstacles count where their
+    # extent meets the car's width in that lane.
+    centre_lateral = lateral + jnp.concatenate([traffic.d - 0.5 * (lo + hi),
+                                                jnp.zeros(n_obs - K)])[None, :]
+
     def lane_option(offset):
         cand = lane + offset
         exists = (cand >= 0) & (cand < n_lanes)
         c_d = (cand + 0.5) * w
-        band = _band_overlap(lateral, half_wid[None, :], c_d - hw, c_d + hw, 0.0)
+        centre_in_lane = ((centre_lateral >= (cand * w)[:, None])
+                          & (centre_lateral < ((cand + 1) * w)[:, None]))
+        band = jnp.where(is_vehicle[None, :], centre_in_lane,
+                         _band_overlap(lateral, half_wid[None, :], c_d - hw, c_d + hw, 0.0))
         dist, spd = _nearest(jnp.where(in_front & band, ahead, jnp.inf), speed)
         rear = jnp.min(jnp.where(behind & band, -ahead, jnp.inf), axis=1)
         return exists & ~lane_stops(jnp.clip(cand, 0, n_lanes - 1)), cand, dist, spd, rear
@@ -516,7 +527,7 @@ def step_traffic(traffic: TrafficState, objects: StaticObjects, road: RoadMap, e
     right_ok, right_lane, right_dist, right_spd, right_rear = lane_option(+1)
 
     # Overtaking: every 50 steps, towards a faster lane with room.
-    wants = (may_change_here & ~near_junction & (phase >= LANE_CHANGE_FREQ)
+    wants = (may_change_here & ~in_junction & (phase >= LANE_CHANGE_FREQ)
              & jnp.isfinite(front_dist) & ~wall
              & (jnp.abs(speed_kmh - target_kmh) > OVERTAKE_SPEED_DEVIATION_KMH)
              & (jnp.abs(front_speed * 3.6 - target_kmh) > OVERTAKE_SPEED_DEVIATION_KMH))
