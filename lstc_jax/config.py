@@ -153,7 +153,8 @@ class Hyperparams:
       dual_anneal_steps: env steps over which both dual step sizes (``alpha_l``, ``alpha_s``;
         K_i of the pid optimiser) fall linearly to 0, as the learning rates do over
         ``lr_anneal_steps``: the two-timescale schedule of RCPO (Tessler et al., 2019), whose
-        multiplier settles as the policy does. 0, the default, holds them constant (the paper).
+        multiplier settles as the policy does. The default is the paper's budget, 1e7 (a
+        deviation); 0 holds them constant, as the paper does.
     """
 
     learning_rate: Any = 3e-4
@@ -179,7 +180,7 @@ class Hyperparams:
     lr_anneal_steps: Any = 1e7
     final_log_std: Any = math.inf
     log_std_anneal_steps: Any = 1e7
-    dual_anneal_steps: Any = 0.0
+    dual_anneal_steps: Any = 1e7
 
 
 HYPERPARAM_NAMES = tuple(f.name for f in dataclasses.fields(Hyperparams))

@@ -138,6 +138,14 @@ def test_the_learning_rates_anneal_over_the_papers_budget_unless_told(tmp_path):
     assert float(plan("--lr-anneal-steps", "0").hparams.lr_anneal_steps) == 0.0
     with pytest.raises(ValueError, match="lr_anneal_steps"):
         plan("--lr-anneal-steps", "-1")
+    # The dual step sizes follow the same schedule by default; 0 restores Eq. 10's constants,
+    # and a run folder written before the field resumes with them.
+    assert float(plan().hparams.dual_anneal_steps) == 1e7
+    assert float(plan("--dual-anneal-steps", "0").hparams.dual_anneal_steps) == 0.0
+    with pytest.raises(ValueError, match="dual_anneal_steps"):
+        plan("--dual-anneal-steps", "-1")
+    from lstc_jax.config import HYPERPARAMS_BEFORE_THEIR_FIELD
+    assert HYPERPARAMS_BEFORE_THEIR_FIELD["dual_anneal_steps"] == 0.0
 
 
 def test_device_meshes_name_the_flag_and_need_an_even_split():
