@@ -505,18 +505,16 @@ def step_traffic(traffic: TrafficState, objects: StaticObjects, road: RoadMap, e
     # The gaps of a lane a car may move to count the vehicles whose centre is in that lane, as
     # MetaDrive's IDM finds them (``obj.lane``, one lane per vehicle); a car changing lanes
     # claims both lanes only as a leader (``own`` above). Static obstacles count where their
-    # extent meets the car's width in that lane.
+    # extent meets the car's width in that lane. Both as one test (K, N): the distance of the
+    # obstacle's centre from the lane's under ``reach``.
     centre_lateral = lateral + jnp.concatenate([traffic.d - 0.5 * (lo + hi),
                                                 jnp.zeros(n_obs - K)])[None, :]
+    reach = jnp.where(is_vehicle[None, :], 0.5 * w[:, None], hw[:, None] + half_wid[None, :])
 
     def lane_option(offset):
         cand = lane + offset
         exists = (cand >= 0) & (cand < n_lanes)
-        c_d = (cand + 0.5) * w
-        centre_in_lane = ((centre_lateral >= (cand * w)[:, None])
-                          & (centre_lateral < ((cand + 1) * w)[:, None]))
-        band = jnp.where(is_vehicle[None, :], centre_in_lane,
-                         _band_overlap(lateral, half_wid[None, :], c_d - hw, c_d + hw, 0.0))
+        band = jnp.abs(centre_lateral - ((cand + 0.5) * w)[:, None]) < reach
         dist, spd = _nearest(jnp.where(in_front & band, ahead, jnp.inf), speed)
         rear = jnp.min(jnp.where(behind & band, -ahead, jnp.inf), axis=1)
         return exists & ~lane_stops(jnp.clip(cand, 0, n_lanes - 1)), cand, dist, spd, rear
