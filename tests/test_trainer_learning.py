@@ -229,7 +229,7 @@ def test_dual_step_sizes_anneal_linearly_to_zero():
     """``dual_anneal_steps`` = 2 iterations with the paper's plain step (sgd): each logged
     lambda_l is ``max(0, lambda + alpha * scale * (J_c - b))`` by hand, with ``scale`` 1, 0.5, 0
     and 0 in the four updates; lambda_l moves in the first two and stays in the last two. The
-    same run at 0 (the default) keeps moving it."""
+    same run at 0 (Eq. 10's constant steps) keeps moving it."""
     env = BailOutProbe()
     config = StaticConfig(algo="ppo_lag", num_envs=32, rollout_length=16, num_epochs=4,
                           num_minibatches=4, dual_optimizer="sgd")
