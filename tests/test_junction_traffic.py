@@ -14,6 +14,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 import envs
 from env_fixtures import shapely_box, shapely_circle
@@ -98,6 +100,46 @@ def test_planned_exits_are_lane_successors_random_and_stable():
                         seeds, jnp.ones(n, jnp.int32))
     valid = seg[:, 3] >= 0
     np.testing.assert_array_equal(np.asarray(nxt.seg)[valid, 2], seg[valid, 3])
+
+
+_ALONG_PLAN = jax.jit(tr._along_plan)
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.integers(0, 2**31 - 1))
+def test_obstacles_along_a_plan_match_a_loop_over_its_hops(seed):
+    """``_along_plan`` against a loop over each car's hops in numpy: an obstacle is found on
+    the first hop whose segment is its own (plans may revisit a segment, as on a loop), at
+    that hop's start plus its ``s`` scaled, and seen shifted by the hop's lane shift."""
+    rng = np.random.default_rng(seed)
+    K, H, N, S = 7, tr.PLAN_AHEAD + 2, 11, 5
+    seg = rng.integers(-1, S, (K, H)).astype(np.int32)  # few segments: hops repeat them
+    length = rng.uniform(5.0, 60.0, S).astype(np.float32)
+    scale = rng.uniform(0.9, 1.1, (K, H)).astype(np.float32)
+    span = np.where(seg >= 0, length[np.maximum(seg, 0)] * scale, 0.0).astype(np.float32)
+    start = (np.cumsum(span, axis=1) - span - span[:, :1]).astype(np.float32)
+    shift = rng.integers(-2, 3, (K, H)).astype(np.int32)
+    plan = tr.LanePlan(seg=jnp.asarray(seg), shift=jnp.asarray(shift), start=jnp.asarray(start),
+                       scale=jnp.asarray(scale), stop=jnp.full((K,), jnp.inf))
+    own_pos = rng.uniform(0.0, 20.0, K).astype(np.float32)
+    width = rng.uniform(3.0, 4.0, K).astype(np.float32)
+    obs_seg = rng.integers(-1, S, N).astype(np.int32)
+    obs_s = (rng.uniform(0.0, 1.0, N) * length[np.maximum(obs_seg, 0)]).astype(np.float32)
+    obs_d = rng.uniform(-2.0, 12.0, N).astype(np.float32)
+    found, ahead, lateral = (np.asarray(x) for x in _ALONG_PLAN(
+        plan, jnp.asarray(own_pos), jnp.asarray(width), jnp.asarray(obs_seg),
+        jnp.asarray(obs_s), jnp.asarray(obs_d)))
+    for k in range(K):
+        for n in range(N):
+            hops = [h for h in range(H) if seg[k, h] >= 0 and seg[k, h] == obs_seg[n]]
+            assert found[k, n] == bool(hops)
+            if not hops:
+                assert ahead[k, n] == np.inf and lateral[k, n] == pytest.approx(obs_d[n])
+                continue
+            h = hops[0]
+            assert ahead[k, n] == pytest.approx(start[k, h] + obs_s[n] * scale[k, h] - own_pos[k],
+                                                abs=1e-4)
+            assert lateral[k, n] == pytest.approx(obs_d[n] - shift[k, h] * width[k], abs=1e-5)
 
 
 def test_chain_maps_plan_and_drive_as_the_general_rules():
