@@ -69,6 +69,9 @@ class StaticConfig:
         their running standard deviation; J_c stays in raw cost units).
       penalty_scale: ``"none"`` (Eq. 16 as printed) or ``"one_plus_lambda"`` (OmniSafe: the
         penalised advantage divided by ``1 + lambda_l + lambda_s``).
+      log_std_bound_dims: how many leading action entries the log std bound
+        (``Hyperparams.final_log_std``) holds down; 0, the default, means all of them. On
+        SafeDrive (actions ``[steering, throttle/brake]``) 1 bounds the steering only.
     """
 
     algo: str = "lstc"
@@ -85,6 +88,7 @@ class StaticConfig:
     cost_estimate: str = "episodes"
     cost_normalization: str = "none"
     validation_baseline: str = "none"
+    log_std_bound_dims: int = 0
 
     @property
     def batch_size(self) -> int:
@@ -281,6 +285,7 @@ def validate_static(config: StaticConfig) -> StaticConfig:
     _require_int("hidden_size", config.hidden_size, 1)
     _require_int("num_hidden_layers", config.num_hidden_layers, 1)
     _require_int("cost_window_episodes", config.cost_window_episodes, 1)
+    _require_int("log_std_bound_dims", config.log_std_bound_dims, 0)
     for name, allowed in (("dual_optimizer", DUAL_OPTIMIZERS),
                           ("penalty_scale", PENALTY_SCALES),
                           ("cost_estimate", COST_ESTIMATES),

@@ -69,6 +69,8 @@ STATIC_HELP = {
                           "running std)",
     "validation_baseline": "none (Eq. 16's lambda_s B) or batch_mean (B centred over the "
                            "minibatch's windows)",
+    "log_std_bound_dims": "leading action entries that final_log_std bounds (0: all; "
+                          "SafeDrive: 1 bounds the steering only)",
 }
 STATIC_CHOICES = {"algo": cfg.ALGORITHMS, "dual_optimizer": cfg.DUAL_OPTIMIZERS,
                   "penalty_scale": cfg.PENALTY_SCALES, "cost_estimate": cfg.COST_ESTIMATES,

@@ -138,6 +138,14 @@ def log_std_bound(env_steps: jax.Array, init_log_std: jax.Array, final_log_std: 
     return jnp.where(jnp.isinf(final_log_std), jnp.inf, bounded)
 
 
+def bound_log_std(log_std: jax.Array, bound: jax.Array, bound_dims: int) -> jax.Array:
+    """``log_std`` (A,) with its first ``bound_dims`` entries (all where 0) held at most at
+    ``bound`` ()."""
+    dims = bound_dims or log_std.shape[-1]
+    held = jnp.arange(log_std.shape[-1]) < dims
+    return jnp.where(held, jnp.minimum(log_std, bound), log_std)
+
+
 def make_optimizer(learning_rate: jax.Array, max_grad_norm: jax.Array) -> optax.GradientTransformation:
     """Global-norm clip then Adam (eps 1e-5, as CleanRL/PureJaxRL); both may be traced values."""
     return optax.chain(optax.clip_by_global_norm(max_grad_norm), optax.adam(learning_rate, eps=1e-5))
@@ -197,6 +205,9 @@ class OnPolicyTrainer:
     def __init__(self, config: StaticConfig, env: Environment, env_params: Any,
                  spec: agents.AgentSpec, mesh: jax.sharding.Mesh | None = None):
         self.config = validate_static(config)
+        if config.log_std_bound_dims > env.action_size:
+            raise ValueError(f"log_std_bound_dims must be in [0, {env.action_size}] (the env's "
+                             f"action size; 0: all), got {config.log_std_bound_dims}")
         self.spec = spec
         self.long_term = spec.long_term
         self.short_term = spec.short_term
@@ -402,10 +413,10 @@ class OnPolicyTrainer:
 
         new_params, new_opt, stats = self.optimise(train_state, batch, lambda_l, lambda_s, key)
         env_steps = train_state.env_steps + config.batch_size
-        new_params = new_params.replace(policy_log_std=jnp.minimum(
+        new_params = new_params.replace(policy_log_std=bound_log_std(
             new_params.policy_log_std,
-            log_std_bound(env_steps, hp.init_log_std, hp.final_log_std,
-                          hp.log_std_anneal_steps)))
+            log_std_bound(env_steps, hp.init_log_std, hp.final_log_std, hp.log_std_anneal_steps),
+            config.log_std_bound_dims))
 
         # --- bookkeeping ------------------------------------------------------------------------
         step_cost = jnp.sum(transitions.cost)

@@ -1,7 +1,10 @@
 """Config validation names the field and the allowed range; checkpoints refuse other configs."""
 import jax
 import jax.numpy as jnp
+import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from lstc_jax import checkpoint as ckpt
 from lstc_jax.config import (Hyperparams, RunConfig, StaticConfig, hyperparams_as_float32,
@@ -17,6 +20,7 @@ from lstc_jax.config import (Hyperparams, RunConfig, StaticConfig, hyperparams_a
     ({"window_length": 41}, "window_length"),
     ({"num_epochs": 1.5}, "num_epochs"),
     ({"cost_window_episodes": 0}, "cost_window_episodes"),
+    ({"log_std_bound_dims": -1}, "log_std_bound_dims"),
 ])
 def test_static_errors_name_the_field(fields, name):
     with pytest.raises(ValueError, match=name):
@@ -203,3 +207,29 @@ def test_a_zero_mean_throttle_brakes_the_ego_on_balance_and_half_throttle_does_n
     spec = dynamics.ego_spec()
     half = jnp.clip(noise + 0.5, -1, 1)
     assert dynamics.longitudinal_accel(jnp.float32(5.0), half, spec, params).mean() > 0.0
+
+
+@settings(max_examples=40, deadline=None)
+@given(log_std=st.lists(st.floats(-5.0, 2.0, width=32, allow_subnormal=False), min_size=1,
+                       max_size=4),
+       bound=st.floats(-4.0, 1.0, width=32, allow_subnormal=False), dims=st.integers(0, 4))
+def test_the_log_std_bound_holds_the_leading_entries_only(log_std, bound, dims):
+    """``bound_log_std`` against a loop: entries ``< log_std_bound_dims`` (every entry at 0, or
+    where it exceeds the action size) are at most ``bound``, the rest unchanged."""
+    from lstc_jax.trainer import bound_log_std
+
+    held = len(log_std) if dims == 0 else dims
+    expected = [min(v, bound) if i < held else v for i, v in enumerate(log_std)]
+    got = bound_log_std(jnp.asarray(log_std, jnp.float32), jnp.float32(bound), dims)
+    np.testing.assert_allclose(got, np.asarray(expected, np.float32), rtol=0, atol=0)
+
+
+def test_a_log_std_bound_on_more_entries_than_the_action_has_is_refused():
+    from lstc_jax.agents import make_trainer
+    from lstc_jax.testing.probe_envs import TargetProbe
+
+    env = TargetProbe()
+    config = StaticConfig(algo="ppo", num_envs=4, rollout_length=4, num_minibatches=1,
+                          window_length=2, log_std_bound_dims=env.action_size + 1)
+    with pytest.raises(ValueError, match=rf"log_std_bound_dims must be in \[0, {env.action_size}\]"):
+        make_trainer(config, env, env.default_params)
