@@ -71,7 +71,8 @@ class StaticConfig:
         penalised advantage divided by ``1 + lambda_l + lambda_s``).
       log_std_bound_dims: how many leading action entries the log std bound
         (``Hyperparams.final_log_std``) holds down; 0, the default, means all of them. On
-        SafeDrive (actions ``[steering, throttle/brake]``) 1 bounds the steering only.
+        SafeDrive (actions ``[steering, throttle/brake]``) 1 bounds the steering only. The
+        entries after them take ``Hyperparams.final_log_std_rest``.
     """
 
     algo: str = "lstc"
@@ -152,8 +153,11 @@ class Hyperparams:
         ``init_log_std`` at step 0 to this value then, and stays there (at
         ``log_std_anneal_steps`` 0 it stays at ``init_log_std``). ``inf``, the default, leaves
         the learned log std unbounded, as the paper does.
-      log_std_anneal_steps: env steps over which that bound falls (unused at ``final_log_std``
-        ``inf``).
+      final_log_std_rest: the same bound for the action entries after the first
+        ``StaticConfig.log_std_bound_dims`` (unused where that is 0, which bounds every entry
+        by ``final_log_std``); it falls on the same schedule. ``inf``, the default, leaves them
+        unbounded.
+      log_std_anneal_steps: env steps over which those bounds fall (unused at ``inf``).
       dual_anneal_steps: env steps over which both dual step sizes (``alpha_l``, ``alpha_s``;
         K_i of the pid optimiser) fall linearly to 0, as the learning rates do over
         ``lr_anneal_steps``: the two-timescale schedule of RCPO (Tessler et al., 2019), whose
@@ -183,6 +187,7 @@ class Hyperparams:
     exit_cost_scale: Any = 10.0
     lr_anneal_steps: Any = 1e7
     final_log_std: Any = math.inf
+    final_log_std_rest: Any = math.inf
     log_std_anneal_steps: Any = 1e7
     dual_anneal_steps: Any = 1e7
 
@@ -192,6 +197,7 @@ HYPERPARAM_NAMES = tuple(f.name for f in dataclasses.fields(Hyperparams))
 #: Hyperparameters added after run folders of the same format were written, with the value such
 #: a folder's run used: a run without the field resumes, and is evaluated, as it was trained.
 HYPERPARAMS_BEFORE_THEIR_FIELD = {"exit_cost_scale": 1.0, "final_log_std": math.inf,
+                                  "final_log_std_rest": math.inf,
                                   "log_std_anneal_steps": 1e7, "init_throttle_mean": 0.0,
                                   "dual_anneal_steps": 0.0}
 
@@ -219,6 +225,7 @@ HYPERPARAM_RANGES: dict[str, tuple[float, float, bool, bool]] = {
     "exit_cost_scale": (0.0, math.inf, True, False),
     "lr_anneal_steps": (0.0, math.inf, True, False),
     "final_log_std": (-10.0, math.inf, True, True),
+    "final_log_std_rest": (-10.0, math.inf, True, True),
     "log_std_anneal_steps": (0.0, math.inf, True, False),
     "dual_anneal_steps": (0.0, math.inf, True, False),
 }

@@ -102,7 +102,9 @@ HYPER_HELP = {
                        "(0: constant)",
     "final_log_std": "bound on the policy's log std after log_std_anneal_steps, falling "
                      "linearly from init_log_std (inf: unbounded, the paper)",
-    "log_std_anneal_steps": "env steps over which the log std bound falls to final_log_std",
+    "final_log_std_rest": "the same bound on the action entries after log_std_bound_dims "
+                          "(inf: unbounded)",
+    "log_std_anneal_steps": "env steps over which the log std bounds fall to their final values",
     "dual_anneal_steps": "env steps over which both dual step sizes fall linearly to 0 "
                          "(0: constant, the paper)",
 }

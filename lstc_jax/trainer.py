@@ -138,12 +138,13 @@ def log_std_bound(env_steps: jax.Array, init_log_std: jax.Array, final_log_std: 
     return jnp.where(jnp.isinf(final_log_std), jnp.inf, bounded)
 
 
-def bound_log_std(log_std: jax.Array, bound: jax.Array, bound_dims: int) -> jax.Array:
+def bound_log_std(log_std: jax.Array, bound: jax.Array, rest_bound: jax.Array,
+                  bound_dims: int) -> jax.Array:
     """``log_std`` (A,) with its first ``bound_dims`` entries (all where 0) held at most at
-    ``bound`` ()."""
+    ``bound`` () and the others at most at ``rest_bound`` () (``inf``: not held)."""
     dims = bound_dims or log_std.shape[-1]
-    held = jnp.arange(log_std.shape[-1]) < dims
-    return jnp.where(held, jnp.minimum(log_std, bound), log_std)
+    leading = jnp.arange(log_std.shape[-1]) < dims
+    return jnp.minimum(log_std, jnp.where(leading, bound, rest_bound))
 
 
 def make_optimizer(learning_rate: jax.Array, max_grad_norm: jax.Array) -> optax.GradientTransformation:
@@ -416,6 +417,8 @@ class OnPolicyTrainer:
         new_params = new_params.replace(policy_log_std=bound_log_std(
             new_params.policy_log_std,
             log_std_bound(env_steps, hp.init_log_std, hp.final_log_std, hp.log_std_anneal_steps),
+            log_std_bound(env_steps, hp.init_log_std, hp.final_log_std_rest,
+                          hp.log_std_anneal_steps),
             config.log_std_bound_dims))
 
         # --- bookkeeping ------------------------------------------------------------------------

@@ -212,15 +212,21 @@ def test_a_zero_mean_throttle_brakes_the_ego_on_balance_and_half_throttle_does_n
 @settings(max_examples=40, deadline=None)
 @given(log_std=st.lists(st.floats(-5.0, 2.0, width=32, allow_subnormal=False), min_size=1,
                        max_size=4),
-       bound=st.floats(-4.0, 1.0, width=32, allow_subnormal=False), dims=st.integers(0, 4))
-def test_the_log_std_bound_holds_the_leading_entries_only(log_std, bound, dims):
+       bound=st.floats(-4.0, 1.0, width=32, allow_subnormal=False),
+       rest_bound=st.one_of(st.just(float("inf")),
+                            st.floats(-4.0, 1.0, width=32, allow_subnormal=False)),
+       dims=st.integers(0, 4))
+def test_the_log_std_bound_holds_the_leading_entries_and_the_rest_bound_the_others(
+        log_std, bound, rest_bound, dims):
     """``bound_log_std`` against a loop: entries ``< log_std_bound_dims`` (every entry at 0, or
-    where it exceeds the action size) are at most ``bound``, the rest unchanged."""
+    where it exceeds the action size) are at most ``bound``, the others at most ``rest_bound``
+    (unchanged where it is ``inf``)."""
     from lstc_jax.trainer import bound_log_std
 
     held = len(log_std) if dims == 0 else dims
-    expected = [min(v, bound) if i < held else v for i, v in enumerate(log_std)]
-    got = bound_log_std(jnp.asarray(log_std, jnp.float32), jnp.float32(bound), dims)
+    expected = [min(v, bound) if i < held else min(v, rest_bound) for i, v in enumerate(log_std)]
+    got = bound_log_std(jnp.asarray(log_std, jnp.float32), jnp.float32(bound),
+                        jnp.float32(rest_bound), dims)
     np.testing.assert_allclose(got, np.asarray(expected, np.float32), rtol=0, atol=0)
 
 
