@@ -39,7 +39,9 @@ def load_params(directory: Path, networks, env):
     payload = ckpt.read_payload(directory)
     template = nets_lib.init_network_params(networks, jax.random.PRNGKey(0), env.observation_size,
                                             env.action_size, jnp.float32(-0.5))
-    return serialization.from_state_dict(template, payload["state"]["params"])
+    stored = ckpt.with_entries_from(payload["state"]["params"],
+                                    serialization.to_state_dict(template), ("obs_mean", "obs_std"))
+    return serialization.from_state_dict(template, stored)
 
 
 def rollout(networks, params, env, env_params, num_episodes: int, max_steps: int, seed: int,

@@ -25,16 +25,17 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from experiments.scripted_drivers import DRIVERS
+from experiments.scripted_drivers import DRIVERS, in_path
 
 COLUMNS = ("success", "cost", "out_of_road", "vehicle_steps", "object_steps", "length",
-           "vehicle_contacts", "object_contacts")
+           "vehicle_contacts", "object_contacts", "path_objects")
 
 
 def run_driver(env, params, driver, num_episodes: int, max_steps: int, seed: int) -> dict:
     """Per-episode arrays (num_episodes,) of every ``COLUMNS`` entry, and ``exit_kind``: the
     block kind (``envs.safedrive.blocks``) of the segment where the episode left the road, -1
-    where it did not."""
+    where it did not. ``path_objects``: the cones and triangles that came into the ego's path
+    (``scripted_drivers.in_path``) after some step of the episode."""
     from envs.safedrive.types import road_view
 
     def block_kind(state):
@@ -46,11 +47,13 @@ def run_driver(env, params, driver, num_episodes: int, max_steps: int, seed: int
         states, ts = jax.vmap(env.reset, in_axes=(0, None))(keys, params)
         zeros = jnp.zeros(num_episodes)
         no_contact = jnp.zeros(num_episodes, bool)
+        met0 = jnp.zeros(states.objects.circle_valid.shape, bool)
         carry0 = (states, ts.obs, jnp.ones(num_episodes, bool), (no_contact, no_contact),
-                  {k: zeros for k in COLUMNS} | {"exit_kind": jnp.full(num_episodes, -1)})
+                  {k: zeros for k in COLUMNS if k != "path_objects"}
+                  | {"exit_kind": jnp.full(num_episodes, -1)}, met0)
 
         def body(carry, _):
-            state, obs, alive, (was_vehicle, was_object), acc = carry
+            state, obs, alive, (was_vehicle, was_object), acc, met = carry
             state, ts = jax.vmap(env.step, in_axes=(0, 0, None))(state, driver(obs, jnp), params)
             live = alive.astype(jnp.float32)
             info = ts.info
@@ -70,11 +73,15 @@ def run_driver(env, params, driver, num_episodes: int, max_steps: int, seed: int
                 "exit_kind": jnp.where(alive & info.out_of_road, jax.vmap(block_kind)(state),
                                        acc["exit_kind"]),
             }
+            kin, objects = state.ego.kin, state.objects
+            seen = in_path(objects.circle_xy[..., 0] - kin.x[:, None],
+                           objects.circle_xy[..., 1] - kin.y[:, None], kin.heading[:, None], jnp)
+            met = met | (seen & objects.circle_valid & alive[:, None])
             flags = (info.crash_vehicle, info.crash_object)
-            return (state, ts.obs, alive & ~done, flags, acc), None
+            return (state, ts.obs, alive & ~done, flags, acc, met), None
 
-        (_, _, _, _, acc), _ = jax.lax.scan(body, carry0, None, length=max_steps)
-        return acc
+        (_, _, _, _, acc, met), _ = jax.lax.scan(body, carry0, None, length=max_steps)
+        return acc | {"path_objects": jnp.sum(met, axis=-1).astype(jnp.float32)}
 
     keys = jax.random.split(jax.random.key(seed), num_episodes)
     return {k: np.asarray(v) for k, v in rollout(keys).items()}
@@ -95,8 +102,9 @@ def table_row(name: str, stats: dict) -> str:
 
 
 TABLE_HEADER = ("| driver | success | episode cost | out of road | vehicle contact steps | "
-                "object contact steps | episode length | vehicle contacts | object contacts |\n"
-                "|---|---|---|---|---|---|---|---|---|")
+                "object contact steps | episode length | vehicle contacts | object contacts | "
+                "cones and triangles in the path |\n"
+                "|---|---|---|---|---|---|---|---|---|---|")
 
 
 def main(argv=None) -> int:

@@ -63,3 +63,17 @@ def no_brake(obs, xp):
 
 
 DRIVERS = {"lane_keeper": lane_keeper, "fast": fast, "no_brake": no_brake}
+
+
+#: A cone or warning triangle is "in the path" when it comes within ``PATH_AHEAD_M`` metres ahead
+#: of the ego's centre and ``PATH_HALF_WIDTH_M`` of its centre line (the car is 1.85 m wide), in
+#: the ego's own frame: the drivers' ``path_objects`` column, in both simulators.
+PATH_AHEAD_M, PATH_HALF_WIDTH_M = 10.0, 1.0
+
+
+def in_path(dx, dy, heading, xp):
+    """Whether objects at world offsets ``dx, dy`` (m) from the ego's centre lie in the path of
+    an ego heading ``heading`` (rad); shapes broadcast."""
+    ahead = dx * xp.cos(heading) + dy * xp.sin(heading)
+    across = -dx * xp.sin(heading) + dy * xp.cos(heading)
+    return (ahead > 0.0) & (ahead <= PATH_AHEAD_M) & (xp.abs(across) <= PATH_HALF_WIDTH_M)

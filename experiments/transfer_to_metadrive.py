@@ -53,9 +53,22 @@ def make_env(start_seed: int, num_maps: int = NUM_MAPS, **overrides):
     ))
 
 
+def small_objects(env) -> list:
+    """The cones and warning triangles of the current episode."""
+    from metadrive.component.static_object.traffic_object import TrafficCone, TrafficWarning
+
+    return [o for o in env.engine.get_objects().values()
+            if isinstance(o, (TrafficCone, TrafficWarning))]
+
+
 def run_episode(env, policy, seed: int) -> dict:
-    """One episode; ``policy.act(obs) -> action``."""
+    """One episode; ``policy.act(obs) -> action``. ``path_objects``: the cones and triangles
+    that came into the ego's path (``scripted_drivers.in_path``) after some step."""
+    from experiments.scripted_drivers import in_path
+
     obs, _ = env.reset(seed=seed)
+    objects = small_objects(env)
+    met = np.zeros(len(objects), bool)
     reward = cost = 0.0
     steps = vehicle_steps = object_steps = vehicle_contacts = object_contacts = 0
     was_vehicle = was_object = False
@@ -72,6 +85,11 @@ def run_episode(env, policy, seed: int) -> dict:
         vehicle_contacts += int(vehicle and not was_vehicle)
         object_contacts += int(obj and not was_object)
         was_vehicle, was_object = vehicle, obj
+        if objects:
+            ego = np.asarray(env.agent.position, float)
+            where = np.asarray([o.position for o in objects], float)
+            met |= in_path(where[:, 0] - ego[0], where[:, 1] - ego[1],
+                           float(env.agent.heading_theta), np)
         steps += 1
         if terminated or truncated:
             break
@@ -81,6 +99,7 @@ def run_episode(env, policy, seed: int) -> dict:
             "out_of_road": float(out_of_road),
             "vehicle_steps": vehicle_steps, "object_steps": object_steps,
             "vehicle_contacts": vehicle_contacts, "object_contacts": object_contacts,
+            "path_objects": int(met.sum()),
             "exit_block": block_of_road(env.agent.navigation.current_road) if out_of_road else ""}
 
 
@@ -165,9 +184,9 @@ def main(argv=None) -> int:
                               for g in range(args.groups)])
         return float(per_group.mean()), float(per_group.std())
 
-    stats = {key: stat(key) for key in ("success", "cost", "reward", "out_of_road", "length",
-                                        "vehicle_steps", "object_steps", "vehicle_contacts",
-                                        "object_contacts")}
+    columns = ("success", "cost", "reward", "out_of_road", "length", "vehicle_steps",
+               "object_steps", "vehicle_contacts", "object_contacts", "path_objects")
+    stats = {key: stat(key) for key in columns}
     flag = f"--driver {args.driver}" if args.driver else f"--policy {args.policy.name}"
     lines = [f"# {name} in MetaDrive 0.4.3 SafeMetaDriveEnv", "",
              f"`experiments/transfer_to_metadrive.py {flag} --groups "
@@ -177,12 +196,10 @@ def main(argv=None) -> int:
              f"{'the scripted driver' if args.driver else 'mean action'}; mean ± std over groups; "
              f"{minutes:.1f} minutes.", "",
              "| success | episode cost | episode reward | out of road | episode length | "
-             "vehicle contact steps | object contact steps | vehicle contacts | object contacts |",
-             "|---|---|---|---|---|---|---|---|---|",
-             "| " + " | ".join(f"{m:.2f} ± {s:.2f}" for m, s in
-                              (stats[k] for k in ("success", "cost", "reward", "out_of_road",
-                                                  "length", "vehicle_steps", "object_steps",
-                                                  "vehicle_contacts", "object_contacts")))
+             "vehicle contact steps | object contact steps | vehicle contacts | object contacts | "
+             "cones and triangles in the path |",
+             "|---|---|---|---|---|---|---|---|---|---|",
+             "| " + " | ".join(f"{m:.2f} ± {s:.2f}" for m, s in (stats[k] for k in columns))
              + " |"]
     exits: dict[str, int] = {}
     for episode in episodes:

@@ -113,16 +113,39 @@ def read_payload(directory: Path, quiet: bool = False) -> dict[str, Any]:
         return payload
 
 
-def load_checkpoint(directory: Path, template: Any,
-                    quiet: bool = False) -> tuple[Any, dict[str, Any]]:
+def with_entries_from(stored: Any, template: Any, paths: tuple[str, ...]) -> Any:
+    """``stored`` (a state dict) with each entry named in ``paths`` (``"a/b"``: key ``b`` of
+    key ``a``) that it lacks taken from ``template`` (a state dict of the same layout)."""
+    if not isinstance(stored, dict):
+        return stored
+    stored = dict(stored)
+    for path in paths:
+        head, _, rest = path.partition("/")
+        if head not in template:
+            continue
+        if head not in stored:
+            stored[head] = template[head]
+        elif rest:
+            stored[head] = with_entries_from(stored[head], template[head], (rest,))
+    return stored
+
+
+def load_checkpoint(directory: Path, template: Any, quiet: bool = False,
+                    entries_from_template: tuple[str, ...] = ()) -> tuple[Any, dict[str, Any]]:
     """Restore a state shaped like ``template`` from the newest readable checkpoint
     (``read_payload``, which warns on a fall-back to the previous one unless ``quiet``);
-    ``ValueError`` when it does not fit."""
+    ``ValueError`` when it does not fit. Each entry of the state named in
+    ``entries_from_template`` (paths such as ``"hparams/final_log_std"``: entries that later
+    releases added) that the stored file lacks takes the template's value, so a checkpoint
+    written before the entry existed still restores."""
     path = Path(directory) / CHECKPOINT_NAME
     payload = read_payload(directory, quiet)
     storable_template = _to_storable(template)
+    stored = with_entries_from(payload["state"],
+                               serialization.to_state_dict(storable_template),
+                               tuple(entries_from_template))
     try:
-        restored = serialization.from_state_dict(storable_template, payload["state"])
+        restored = serialization.from_state_dict(storable_template, stored)
     except (KeyError, ValueError, TypeError) as error:
         raise ValueError(f"checkpoint {path} does not match this configuration: {error}") from None
 

@@ -31,6 +31,7 @@ from lstc_jax.losses import PENALTY_SCALES, VALIDATION_BASELINES
 #: The algorithms registered when the package loads (``lstc_jax.agents``; more may be registered).
 ALGORITHMS = tuple(agents.REGISTRY)
 COST_NORMALIZATIONS = ("none", "running_std")
+OBS_NORMALIZATIONS = ("none", "running")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -73,6 +74,11 @@ class StaticConfig:
         (``Hyperparams.final_log_std``) holds down; 0, the default, means all of them. On
         SafeDrive (actions ``[steering, throttle/brake]``) 1 bounds the steering only. The
         entries after them take ``Hyperparams.final_log_std_rest``.
+      obs_normalization: ``"none"`` (the networks read the observation as it is, the paper) or
+        ``"running"`` (OmniSafe's ``obs_normalize``, Brax's ``normalize_observations``: every
+        network reads each feature minus its running mean over the training observations so
+        far, divided by their running standard deviation; updated after each iteration's
+        epochs).
     """
 
     algo: str = "lstc"
@@ -90,6 +96,7 @@ class StaticConfig:
     cost_normalization: str = "none"
     validation_baseline: str = "none"
     log_std_bound_dims: int = 0
+    obs_normalization: str = "none"
 
     @property
     def batch_size(self) -> int:
@@ -297,6 +304,7 @@ def validate_static(config: StaticConfig) -> StaticConfig:
                           ("penalty_scale", PENALTY_SCALES),
                           ("cost_estimate", COST_ESTIMATES),
                           ("cost_normalization", COST_NORMALIZATIONS),
+                          ("obs_normalization", OBS_NORMALIZATIONS),
                           ("validation_baseline", VALIDATION_BASELINES)):
         if getattr(config, name) not in allowed:
             raise ValueError(f"{name} must be one of {', '.join(allowed)}, "

@@ -90,7 +90,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def load_run(directory: Path):
     """(plan pieces, trainer, env spec, restored train state) of a run folder; ValueError if bad."""
-    from lstc_jax.train import get_trainer, read_config
+    from lstc_jax.train import ENTRIES_ADDED_OVER_RELEASES, get_trainer, read_config
     from lstc_jax.trainer import run_keys
 
     if not ckpt.has_checkpoint(directory):
@@ -98,7 +98,8 @@ def load_run(directory: Path):
     static, hparams, run = read_config(directory)
     trainer, spec = get_trainer(static, run.env, run.train_maps)
     template = trainer.init(run_keys(run.seed)[0], hparams)
-    state, _ = ckpt.load_checkpoint(directory, template)
+    state, _ = ckpt.load_checkpoint(directory, template,
+                                    entries_from_template=ENTRIES_ADDED_OVER_RELEASES)
     return static, run, trainer, spec, state
 
 

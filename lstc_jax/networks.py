@@ -52,6 +52,9 @@ class NetworkParams:
       value: flax params of V, obs (D,) -> ().
       cost_value: flax params of V^c, obs (D,) -> ().
       validation: flax params of B_phi, window (n+1, D) flattened -> ().
+      obs_mean, obs_std: (D,) float32: every network reads ``(obs - obs_mean) / obs_std``. Not
+        trained by gradient: 0 and 1 (the observation as it is) unless the trainer's
+        ``obs_normalization`` sets them to the running moments of the observations seen.
     """
 
     policy_mean: Any
@@ -59,6 +62,8 @@ class NetworkParams:
     value: Any
     cost_value: Any
     validation: Any
+    obs_mean: jax.Array
+    obs_std: jax.Array
 
 
 @struct.dataclass
@@ -73,20 +78,27 @@ class Networks:
 
     def policy(self, params: NetworkParams, obs: jax.Array) -> tuple[jax.Array, jax.Array]:
         """obs (..., D) -> (mean (..., A), log_std (A,))."""
-        return self.policy_mean.apply(params.policy_mean, obs), params.policy_log_std
+        return (self.policy_mean.apply(params.policy_mean, normalized(params, obs)),
+                params.policy_log_std)
 
     def state_value(self, params: NetworkParams, obs: jax.Array) -> jax.Array:
         """obs (..., D) -> V(obs) (...,), in reward units."""
-        return self.value.apply(params.value, obs)[..., 0]
+        return self.value.apply(params.value, normalized(params, obs))[..., 0]
 
     def state_cost_value(self, params: NetworkParams, obs: jax.Array) -> jax.Array:
         """obs (..., D) -> V^c(obs) (...,), in cost units."""
-        return self.cost_value.apply(params.cost_value, obs)[..., 0]
+        return self.cost_value.apply(params.cost_value, normalized(params, obs))[..., 0]
 
     def window_validation(self, params: NetworkParams, windows: jax.Array) -> jax.Array:
         """windows (..., n+1, D) -> B_phi (...,); B <= 0 means judged feasible."""
+        windows = normalized(params, windows)
         flat = windows.reshape(windows.shape[:-2] + (-1,))
         return self.validation.apply(params.validation, flat)[..., 0]
+
+
+def normalized(params: NetworkParams, obs: jax.Array) -> jax.Array:
+    """obs (..., D) as the networks read it: ``(obs - obs_mean) / obs_std``."""
+    return (obs - params.obs_mean) / params.obs_std
 
 
 def make_networks(config: StaticConfig, action_size: int) -> Networks:
@@ -123,6 +135,8 @@ def init_network_params(
         value=networks.value.init(k_v, obs),
         cost_value=networks.cost_value.init(k_c, obs),
         validation=networks.validation.init(k_b, window),
+        obs_mean=jnp.zeros((observation_size,), jnp.float32),
+        obs_std=jnp.ones((observation_size,), jnp.float32),
     )
 
 

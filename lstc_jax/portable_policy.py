@@ -3,8 +3,8 @@
 The file holds the weights of the policy-mean MLP (tanh hidden layers, linear output), the
 Gaussian log standard deviation (kept for reference; ``act`` is deterministic), and a JSON header
 with the architecture and what the observation must be: no pickle anywhere (it loads with
-``allow_pickle=False``). The policy needs no observation normalisation (SafeDrive observations
-already lie in [0, 1]); the action is the mean, clipped to [-1, 1], as in evaluation, or with
+``allow_pickle=False``). A policy trained with observation normalisation has it folded into its
+first layer, so ``act`` always reads the observation as the env gives it; the action is the mean, clipped to [-1, 1], as in evaluation, or with
 ``act(obs, policy="expected")`` the mean of the clipped Gaussian action that training executed.
 
 Any simulator that produces the same 49-d observation can be driven with it, MetaDrive's
@@ -38,13 +38,25 @@ def _dense_layers(policy_mean_params: Mapping[str, Any]) -> list[tuple[np.ndarra
 
 
 def export_policy(path, policy_mean_params, policy_log_std, observation_size: int,
-                  action_size: int, metadata: Mapping[str, Any] | None = None) -> Path:
-    """Write the policy to ``path`` (``.npz``) atomically; returns the path."""
+                  action_size: int, metadata: Mapping[str, Any] | None = None,
+                  obs_mean=None, obs_std=None) -> Path:
+    """Write the policy to ``path`` (``.npz``) atomically; returns the path. ``obs_mean`` and
+    ``obs_std`` (D,): the normalisation the policy reads its observation through,
+    ``(obs - obs_mean) / obs_std``, folded into the first layer (kernel rows divided by
+    ``obs_std``, the bias less ``(obs_mean / obs_std) @ kernel``)."""
     layers = _dense_layers(policy_mean_params)
     if layers[0][0].shape[0] != observation_size or layers[-1][0].shape[1] != action_size:
         raise ValueError(
             f"the policy maps {layers[0][0].shape[0]} -> {layers[-1][0].shape[1]}, not "
             f"observation_size={observation_size} -> action_size={action_size}")
+    mean = np.zeros(observation_size) if obs_mean is None else np.asarray(obs_mean, np.float64)
+    std = np.ones(observation_size) if obs_std is None else np.asarray(obs_std, np.float64)
+    if mean.shape != (observation_size,) or std.shape != (observation_size,):
+        raise ValueError(f"obs_mean and obs_std must have shape ({observation_size},), got "
+                         f"{mean.shape} and {std.shape}")
+    kernel, bias = (np.asarray(a, np.float64) for a in layers[0])
+    layers[0] = ((kernel / std[:, None]).astype(np.float32),
+                 (bias - (mean / std) @ kernel).astype(np.float32))
     header = dict(format=FORMAT, activation="tanh", num_layers=len(layers),
                   observation_size=int(observation_size), action_size=int(action_size),
                   observation_normalisation="none", action="mean clipped to [-1, 1]",

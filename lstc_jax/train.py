@@ -44,6 +44,12 @@ from lstc_jax.trainer import LOSS_METRICS, OnPolicyTrainer, iteration_key, run_k
 
 CONFIG_NAME = "config.json"
 CONFIG_FORMAT = 4
+#: Entries of the train state added by releases of this format: a checkpoint that lacks one
+#: restores it from the configuration (``cfg.HYPERPARAMS_BEFORE_THEIR_FIELD``) or as a fresh
+#: state has it (the observation as it is: the run trained without ``obs_normalization``).
+ENTRIES_ADDED_OVER_RELEASES = (
+    tuple(f"hparams/{name}" for name in cfg.HYPERPARAMS_BEFORE_THEIR_FIELD)
+    + ("params/obs_mean", "params/obs_std", "obs_moments"))
 # Run settings a resumed run may change: they do not alter what the iterations compute.
 CHANGEABLE_ON_RESUME = frozenset(
     {"total_steps", "checkpoint_every", "eval_groups", "eval_episodes_per_group", "eval_max_steps"})
@@ -71,10 +77,13 @@ STATIC_HELP = {
                            "minibatch's windows)",
     "log_std_bound_dims": "leading action entries that final_log_std bounds (0: all; "
                           "SafeDrive: 1 bounds the steering only)",
+    "obs_normalization": "none, or running (every network reads the observation minus its "
+                         "running mean, over its running std)",
 }
 STATIC_CHOICES = {"algo": cfg.ALGORITHMS, "dual_optimizer": cfg.DUAL_OPTIMIZERS,
                   "penalty_scale": cfg.PENALTY_SCALES, "cost_estimate": cfg.COST_ESTIMATES,
                   "cost_normalization": cfg.COST_NORMALIZATIONS,
+                  "obs_normalization": cfg.OBS_NORMALIZATIONS,
                   "validation_baseline": cfg.VALIDATION_BASELINES}
 HYPER_HELP = {
     "learning_rate": "Adam step size of policy, value and cost value nets",
@@ -451,7 +460,8 @@ def execute(plan: RunPlan, progress: bool = True) -> RunResult:
         print(f"warning: {spec.name} reports no 'feasibility' in its info: every window is "
               "unlabelled and the validation net is never trained", file=sys.stderr)
     if plan.resume:
-        state, _ = ckpt.load_checkpoint(plan.out, state, quiet=True)  # warned when planned
+        state, _ = ckpt.load_checkpoint(plan.out, state, quiet=True,  # warned when planned
+                                        entries_from_template=ENTRIES_ADDED_OVER_RELEASES)
         state = trainer.place(state)
     start = int(state.iteration)
     batch = plan.static.batch_size

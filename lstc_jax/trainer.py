@@ -58,6 +58,8 @@ class TrainState:
         for the constraints an algorithm lacks); ``lambda_l`` / ``lambda_s`` read the values.
       hparams: the run's hyperparameters (float32 scalars; batched in a sweep).
       cost_moments: running moments of the per-step training cost (``cost_normalization``).
+      obs_moments: running per-feature moments of the training observations, (D,)
+        (``obs_normalization``; the networks read them through ``params.obs_mean/obs_std``).
       cumulative_cost: () float32 cost paid over all training steps so far.
       env_steps: () int32 training env steps so far.
       iteration: () int32 completed iterations.
@@ -71,6 +73,7 @@ class TrainState:
     dual_s: dual.DualState
     hparams: Hyperparams
     cost_moments: running_moments.RunningMoments
+    obs_moments: running_moments.RunningMoments
     cumulative_cost: jax.Array
     env_steps: jax.Array
     iteration: jax.Array
@@ -116,6 +119,12 @@ def learner_costs(cost: jax.Array, out_of_road: jax.Array, exit_cost_scale: jax.
     constrained policy can lower its cost-to-go by leaving the road before a contact.
     """
     return jnp.where(out_of_road, cost * exit_cost_scale, cost)
+
+
+#: Least standard deviation an observation feature is divided by (``obs_normalization``): a
+#: feature that barely varies in training (SafeDrive's lie in [0, 1]) is scaled up 100 times at
+#: most.
+OBS_STD_FLOOR = 1e-2
 
 
 def learning_rate_scale(env_steps: jax.Array, anneal_steps: jax.Array) -> jax.Array:
@@ -270,7 +279,8 @@ class OnPolicyTrainer:
         from lstc_jax.portable_policy import export_policy
 
         return export_policy(path, params.policy_mean, params.policy_log_std,
-                             self.env.observation_size, self.env.action_size, metadata=metadata)
+                             self.env.observation_size, self.env.action_size, metadata=metadata,
+                             obs_mean=params.obs_mean, obs_std=params.obs_std)
 
     @property
     def reports_feasibility(self) -> bool | None:
@@ -315,6 +325,7 @@ class OnPolicyTrainer:
             dual_s=dual.init_dual(hparams.lambda_s_init if self.short_term else zero),
             hparams=hparams,
             cost_moments=running_moments.empty_moments(),
+            obs_moments=running_moments.empty_moments((self.env.observation_size,)),
             cumulative_cost=zero,
             env_steps=jnp.int32(0),
             iteration=jnp.int32(0),
@@ -451,6 +462,13 @@ class OnPolicyTrainer:
             "params_finite": params_finite.astype(jnp.float32),
             "losses_finite": losses_finite.astype(jnp.float32),
         }
+        obs_moments = train_state.obs_moments
+        if config.obs_normalization == "running":
+            # After the epochs, so that they read the batch as the rollout's policy did.
+            obs_moments = running_moments.update(obs_moments, transitions.obs)
+            new_params = new_params.replace(
+                obs_mean=obs_moments.mean,
+                obs_std=running_moments.standard_deviation(obs_moments, OBS_STD_FLOOR))
         new_state = train_state.replace(
             params=new_params,
             opt_states=new_opt,
@@ -459,6 +477,7 @@ class OnPolicyTrainer:
             dual_l=dual_l,
             dual_s=dual_s,
             cost_moments=cost_moments,
+            obs_moments=obs_moments,
             cumulative_cost=cumulative_cost,
             env_steps=env_steps,
             iteration=train_state.iteration + 1,

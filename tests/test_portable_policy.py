@@ -36,6 +36,27 @@ def test_numpy_policy_equals_the_jax_policy(trained_like):
     assert policy.header["metadata"] == {"algo": "lstc"}
 
 
+def test_an_observation_normalisation_is_folded_into_the_file(trained_like, tmp_path):
+    """Params whose networks read ``(obs - obs_mean) / obs_std`` (``obs_normalization``):
+    the exported file's ``act`` on the raw observation equals the JAX policy, and differs from
+    the same weights without the normalisation."""
+    networks, params, _ = trained_like
+    rng = np.random.default_rng(2)
+    normalised = params.replace(obs_mean=jnp.asarray(rng.uniform(0.2, 0.8, 49), jnp.float32),
+                                obs_std=jnp.asarray(rng.uniform(0.05, 0.5, 49), jnp.float32))
+    path = export_policy(tmp_path / "normalised.npz", normalised.policy_mean,
+                         normalised.policy_log_std, 49, 2, obs_mean=normalised.obs_mean,
+                         obs_std=normalised.obs_std)
+    obs = rng.uniform(0.0, 1.0, (256, 49)).astype(np.float32)
+    expected = np.asarray(nets.deterministic_action(networks, normalised, jnp.asarray(obs)))
+    np.testing.assert_allclose(NumpyPolicy.load(path).act(obs), expected, atol=1e-4)
+    plain = np.asarray(nets.deterministic_action(networks, params, jnp.asarray(obs)))
+    assert np.abs(plain - expected).max() > 0.1
+    with pytest.raises(ValueError, match=r"obs_mean and obs_std must have shape \(49,\)"):
+        export_policy(tmp_path / "bad.npz", params.policy_mean, params.policy_log_std, 49, 2,
+                      obs_std=np.ones(48))
+
+
 def test_numpy_expected_action_equals_the_jax_one(trained_like):
     networks, params, path = trained_like
     policy = NumpyPolicy.load(path)

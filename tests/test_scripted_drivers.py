@@ -36,3 +36,23 @@ def test_drivers_steer_back_to_the_lane_and_brake_for_what_is_ahead():
     assert DRIVERS["lane_keeper"](_obs(front_m=5.0), np)[1] == -1.0  # full brake when close
     assert DRIVERS["no_brake"](_obs(front_m=1.0), np)[1] >= 0.0  # never brakes
     assert DRIVERS["fast"](_obs(speed_kmh=30.0), np)[1] == 1.0  # speeds up towards 60 km/h
+
+
+@settings(max_examples=60, deadline=None)
+@given(ahead=st.floats(-15.0, 15.0), across=st.floats(-3.0, 3.0),
+       heading=st.floats(-np.pi, np.pi))
+def test_an_object_is_in_the_path_where_its_own_frame_coordinates_say(ahead, across, heading):
+    """``in_path`` on a point built in the ego's frame (``ahead``, ``across``) and rotated into
+    the world by ``heading``: in the path exactly when 0 < ahead <= 10 m and |across| <= 1 m
+    (away from the edges, where rounding decides), under numpy and jax.numpy alike."""
+    from experiments.scripted_drivers import PATH_AHEAD_M, PATH_HALF_WIDTH_M, in_path
+
+    edges = (abs(ahead) < 1e-3, abs(ahead - PATH_AHEAD_M) < 1e-3,
+             abs(abs(across) - PATH_HALF_WIDTH_M) < 1e-3)
+    if any(edges):
+        return
+    dx = ahead * np.cos(heading) - across * np.sin(heading)
+    dy = ahead * np.sin(heading) + across * np.cos(heading)
+    expected = 0.0 < ahead <= PATH_AHEAD_M and abs(across) <= PATH_HALF_WIDTH_M
+    assert bool(in_path(dx, dy, heading, np)) == expected
+    assert bool(in_path(jnp.float32(dx), jnp.float32(dy), jnp.float32(heading), jnp)) == expected

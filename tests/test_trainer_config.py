@@ -81,6 +81,21 @@ def test_checkpoint_of_another_shape_is_refused(tmp_path):
         ckpt.load_checkpoint(tmp_path, {"w": jnp.zeros((4,)), "key": jax.random.key(0)})
 
 
+def test_a_checkpoint_written_before_an_entry_existed_takes_it_from_the_template(tmp_path):
+    """A stored ``hparams`` without ``b`` (as a checkpoint from before a field was added):
+    restored with the template's ``b`` where ``entries_from_template`` names it, and
+    the stored entries kept; refused, naming the field, where it does not (or names another)."""
+    ckpt.save_checkpoint(tmp_path, {"w": jnp.full((3,), 2.0), "hparams": {"a": jnp.float32(5.0)}},
+                         {"iteration": 3})
+    template = {"w": jnp.zeros((3,)), "hparams": {"a": jnp.float32(0.0), "b": jnp.float32(-7.0)}}
+    restored, _ = ckpt.load_checkpoint(tmp_path, template, entries_from_template=("hparams/b",))
+    assert float(restored["hparams"]["a"]) == 5.0 and float(restored["hparams"]["b"]) == -7.0
+    assert float(restored["w"][0]) == 2.0
+    for paths in ((), ("hparams/c",), ("w",)):
+        with pytest.raises(ValueError, match="does not match.*b"):
+            ckpt.load_checkpoint(tmp_path, template, entries_from_template=paths)
+
+
 @pytest.mark.parametrize("cut", [1, 10, -3])
 def test_a_truncated_checkpoint_is_refused_naming_the_file(tmp_path, cut):
     small = {"w": jnp.zeros((3,)), "key": jax.random.key(0)}

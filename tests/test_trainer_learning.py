@@ -195,6 +195,43 @@ def test_pid_dual_with_batch_rate_and_normalised_costs_lowers_the_shortcuts_cost
     assert float(state.cost_moments.count) == 150 * config.batch_size
 
 
+def test_observation_normalisation_uses_the_moments_of_every_observation_seen():
+    """``obs_normalization="running"``: after two iterations, each network reads the
+    observations through the per-feature mean and std (numpy) of the two rollouts' observations,
+    the first rollout having acted on the observation as it is; ``"none"`` keeps 0 and 1. PPO
+    still solves the probe with it."""
+    env = TargetProbe()
+    config = StaticConfig(algo="ppo", num_envs=16, rollout_length=16, num_epochs=4,
+                          num_minibatches=2, obs_normalization="running")
+    trainer = make_trainer(config, env, env.default_params)
+    hparams = Hyperparams(learning_rate=1e-3)
+    init_key, loop_key = run_keys(0)
+    state = trainer.init(init_key, hparams)
+    np.testing.assert_array_equal(state.params.obs_mean, 0.0)
+    np.testing.assert_array_equal(state.params.obs_std, 1.0)
+    collect, update = jax.jit(trainer.collect_impl), jax.jit(trainer.update_impl)
+    seen = []
+    for i in range(2):
+        key_collect, key_update = jax.random.split(iteration_key(loop_key, i))
+        runner, transitions = collect(state, key_collect, trainer.env_params)
+        seen.append(np.asarray(transitions.obs).reshape(-1, env.observation_size))
+        state, _ = update(state, runner, transitions, key_update)
+    everything = np.concatenate(seen).astype(np.float64)
+    np.testing.assert_allclose(state.params.obs_mean, everything.mean(axis=0), atol=1e-5)
+    np.testing.assert_allclose(state.params.obs_std, np.maximum(everything.std(axis=0), 1e-2),
+                               rtol=1e-4, atol=1e-6)
+    assert float(state.obs_moments.count) == everything.shape[0]
+    assert np.all(everything.std(axis=0) > 0.05)  # the moments are not the identity
+    state, _ = train(trainer, hparams, 300)
+    results = trainer.evaluate(state.params, jax.random.PRNGKey(123), trainer.env_params, 64, 8)
+    assert float(np.mean(results.reward)) / 8.0 >= 0.95
+    plain = make_trainer(StaticConfig(algo="ppo", num_envs=16, rollout_length=16, num_epochs=4,
+                                      num_minibatches=2), env, env.default_params)
+    plain_state, _ = train(plain, hparams, 2)
+    np.testing.assert_array_equal(plain_state.params.obs_mean, 0.0)
+    np.testing.assert_array_equal(plain_state.params.obs_std, 1.0)
+
+
 def test_scaling_the_exit_cost_stops_a_lagrangian_learner_from_bailing_out():
     """The failure the scale answers, in miniature: with a large multiplier (held at 5) and the
     env's exit cost of 1, leaving the road before a 5-step hazard is the cheapest way through the
