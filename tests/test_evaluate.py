@@ -63,6 +63,43 @@ def test_evaluate_refuses_bad_input(run_dir, tmp_path, capsys):
         evaluate.main(["--checkpoint", str(run_dir), "--seeds", "9:3"])
 
 
+def test_a_normalised_run_exports_as_it_acts_and_an_older_checkpoint_still_loads(tmp_path):
+    """A run trained with ``--obs-normalization running``: its exported policy acts as the
+    checkpoint's JAX policy on raw observations (the moments folded in). Its checkpoint with the
+    entries later releases added taken out (the moments, ``final_log_std_rest``), as an older
+    release wrote it, still evaluates and resumes, the rest restored as stored."""
+    from flax import serialization
+
+    from lstc_jax import checkpoint as ckpt
+
+    run = tmp_path / "run"
+    assert train_main(SMALL + ["--obs-normalization", "running", "--out", str(run)]) == 0
+    _, _, trainer, spec, state = evaluate.load_run(run)
+    assert float(np.min(state.params.obs_std)) < 0.99  # the moments are in use
+    policy_path = tmp_path / "policy.npz"
+    assert evaluate.main(["--checkpoint", str(run), "--skip-evaluation",
+                          "--export-policy", str(policy_path)]) == 0
+    obs = np.random.default_rng(2).uniform(-1, 1, (32, spec.env.observation_size)).astype(np.float32)
+    expected = np.asarray(deterministic_action(trainer.networks, state.params, jnp.asarray(obs)))
+    np.testing.assert_allclose(NumpyPolicy.load(policy_path).act(obs), expected, atol=1e-4)
+
+    old = tmp_path / "old"
+    assert train_main(SMALL + ["--out", str(old)]) == 0
+    payload = ckpt.read_payload(old)
+    for name in ("obs_mean", "obs_std"):
+        del payload["state"]["params"][name]
+    del payload["state"]["obs_moments"]
+    del payload["state"]["hparams"]["final_log_std_rest"]
+    ckpt.atomic_write_bytes(old / ckpt.CHECKPOINT_NAME, serialization.msgpack_serialize(payload))
+    _, _, _, _, restored = evaluate.load_run(old)
+    np.testing.assert_array_equal(restored.params.obs_std, 1.0)
+    assert np.isinf(float(restored.hparams.final_log_std_rest))
+    np.testing.assert_array_equal(restored.params.policy_log_std,
+                                  payload["state"]["params"]["policy_log_std"])
+    assert train_main(["--resume", str(old), "--total-steps", str(5 * 16 * 16),
+                       "--no-progress"]) == 0
+
+
 def test_safedrive_scenario_params_hold_their_block():
     import envs
     from envs.safedrive import generator
