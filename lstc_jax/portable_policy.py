@@ -4,8 +4,9 @@ The file holds the weights of the policy-mean MLP (tanh hidden layers, linear ou
 Gaussian log standard deviation (kept for reference; ``act`` is deterministic), and a JSON header
 with the architecture and what the observation must be: no pickle anywhere (it loads with
 ``allow_pickle=False``). A policy trained with observation normalisation has it folded into its
-first layer, so ``act`` always reads the observation as the env gives it; the action is the mean, clipped to [-1, 1], as in evaluation, or with
-``act(obs, policy="expected")`` the mean of the clipped Gaussian action that training executed.
+first layer, so ``act`` always reads the observation as the env gives it. The action is the
+mean, clipped to [-1, 1], as in evaluation, or with ``act(obs, policy="expected")`` the mean
+of the clipped Gaussian action that training executed.
 
 Any simulator that produces the same 49-d observation can be driven with it, MetaDrive's
 ``SafeMetaDriveEnv`` with a 30-laser lidar among them::
