@@ -25,17 +25,21 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from experiments.scripted_drivers import DRIVERS, in_path
+from experiments.scripted_drivers import (DRIVERS, ENCOUNTER_FIELDS, clearance, ego_frame,
+                                         encounter_line, front_distance, in_path,
+                                         lane_offset_m)
 
 COLUMNS = ("success", "cost", "out_of_road", "vehicle_steps", "object_steps", "length",
-           "vehicle_contacts", "object_contacts", "path_objects")
+           "vehicle_contacts", "object_contacts", "path_objects", "path_objects_touched")
 
 
 def run_driver(env, params, driver, num_episodes: int, max_steps: int, seed: int) -> dict:
     """Per-episode arrays (num_episodes,) of every ``COLUMNS`` entry, and ``exit_kind``: the
     block kind (``envs.safedrive.blocks``) of the segment where the episode left the road, -1
     where it did not. ``path_objects``: the cones and triangles that came into the ego's path
-    (``scripted_drivers.in_path``) after some step of the episode."""
+    (``scripted_drivers.in_path``) after some step of the episode, ``path_objects_touched``
+    those of them whose ``scripted_drivers.clearance`` fell to 0 or less. ``encounters``: the
+    ``scripted_drivers.ENCOUNTER_FIELDS`` of each object met, flat over the episodes."""
     from envs.safedrive.types import road_view
 
     def block_kind(state):
@@ -47,9 +51,12 @@ def run_driver(env, params, driver, num_episodes: int, max_steps: int, seed: int
         states, ts = jax.vmap(env.reset, in_axes=(0, None))(keys, params)
         zeros = jnp.zeros(num_episodes)
         no_contact = jnp.zeros(num_episodes, bool)
-        met0 = jnp.zeros(states.objects.circle_valid.shape, bool)
+        per_object = jnp.zeros(states.objects.circle_valid.shape)
+        met0 = {"met": per_object > 0.0, "entry_speed_kmh": per_object,
+                "entry_across_m": per_object, "entry_lane_offset_m": per_object,
+                "entry_front_m": per_object, "min_clearance_m": per_object + jnp.inf}
         carry0 = (states, ts.obs, jnp.ones(num_episodes, bool), (no_contact, no_contact),
-                  {k: zeros for k in COLUMNS if k != "path_objects"}
+                  {k: zeros for k in COLUMNS if not k.startswith("path_objects")}
                   | {"exit_kind": jnp.full(num_episodes, -1)}, met0)
 
         def body(carry, _):
@@ -74,17 +81,34 @@ def run_driver(env, params, driver, num_episodes: int, max_steps: int, seed: int
                                        acc["exit_kind"]),
             }
             kin, objects = state.ego.kin, state.objects
-            seen = in_path(objects.circle_xy[..., 0] - kin.x[:, None],
-                           objects.circle_xy[..., 1] - kin.y[:, None], kin.heading[:, None], jnp)
-            met = met | (seen & objects.circle_valid & alive[:, None])
+            dx = objects.circle_xy[..., 0] - kin.x[:, None]
+            dy = objects.circle_xy[..., 1] - kin.y[:, None]
+            heading = kin.heading[:, None]
+            seen = in_path(dx, dy, heading, jnp) & objects.circle_valid & alive[:, None]
+            first = seen & ~met["met"]
+            gap = clearance(dx, dy, heading, objects.circle_radius, jnp)
+            at_entry = {"entry_speed_kmh": kin.speed[:, None] * 3.6,
+                        "entry_across_m": ego_frame(dx, dy, heading, jnp)[1],
+                        "entry_lane_offset_m": lane_offset_m(ts.obs, jnp)[:, None],
+                        "entry_front_m": front_distance(ts.obs, jnp)[:, None]}
+            least = jnp.where(alive[:, None], jnp.minimum(met["min_clearance_m"], gap),
+                              met["min_clearance_m"])
+            met = ({name: jnp.where(first, value, met[name]) for name, value in at_entry.items()}
+                   | {"met": met["met"] | seen, "min_clearance_m": least})
             flags = (info.crash_vehicle, info.crash_object)
             return (state, ts.obs, alive & ~done, flags, acc, met), None
 
         (_, _, _, _, acc, met), _ = jax.lax.scan(body, carry0, None, length=max_steps)
-        return acc | {"path_objects": jnp.sum(met, axis=-1).astype(jnp.float32)}
+        touched = met["met"] & (met["min_clearance_m"] <= 0.0)
+        return (acc | {"path_objects": jnp.sum(met["met"], axis=-1).astype(jnp.float32),
+                       "path_objects_touched": jnp.sum(touched, axis=-1).astype(jnp.float32)},
+                met | {"radius_m": jnp.broadcast_to(states.objects.circle_radius,
+                                                    met["met"].shape)})
 
     keys = jax.random.split(jax.random.key(seed), num_episodes)
-    return {k: np.asarray(v) for k, v in rollout(keys).items()}
+    columns, met = jax.tree.map(np.asarray, rollout(keys))
+    encounters = {name: met[name][met["met"]].tolist() for name in ENCOUNTER_FIELDS}
+    return {k: v for k, v in columns.items()} | {"encounters": encounters}
 
 
 def group_statistics(per_episode: dict, groups: int) -> dict:
@@ -103,8 +127,8 @@ def table_row(name: str, stats: dict) -> str:
 
 TABLE_HEADER = ("| driver | success | episode cost | out of road | vehicle contact steps | "
                 "object contact steps | episode length | vehicle contacts | object contacts | "
-                "cones and triangles in the path |\n"
-                "|---|---|---|---|---|---|---|---|---|---|")
+                "cones and triangles in the path | of them touched |\n"
+                "|---|---|---|---|---|---|---|---|---|---|---|")
 
 
 def main(argv=None) -> int:
@@ -132,11 +156,12 @@ def main(argv=None) -> int:
     started = time.perf_counter()
     from envs.safedrive.blocks import BLOCK_IDS
 
-    results, exits = {}, {}
+    results, exits, encounters = {}, {}, {}
     for name in args.drivers:
         per_episode = run_driver(env, env.test_params, DRIVERS[name],
                                  args.groups * args.episodes, args.max_steps, args.seed)
         exit_kind = per_episode.pop("exit_kind")
+        encounters[name] = per_episode.pop("encounters")
         results[name] = group_statistics(per_episode, args.groups)
         exits[name] = {BLOCK_IDS[int(k)]: int((exit_kind == k).sum())
                        for k in np.unique(exit_kind[exit_kind >= 0])}
@@ -152,12 +177,16 @@ def main(argv=None) -> int:
               "C curve, r / R in- / out-ramp, O roundabout, X / T intersections):"]
     lines += [f"- {name}: " + (", ".join(f"{b} {n}" for b, n in sorted(exits[name].items()))
                                or "none") for name in args.drivers]
+    lines += ["", "Cones and triangles in the path (`scripted_drivers.in_path`; touched: their "
+              "`scripted_drivers.clearance` fell to 0):"]
+    lines += [f"- {name}: {encounter_line(encounters[name])}" for name in args.drivers]
     args.out.mkdir(parents=True, exist_ok=True)
     stem = ("drivers_safedrive" + (f"_{args.maps}maps" if args.maps != 20 else "")
             + ("_stray_lines" if args.stray_lines else ""))
     (args.out / f"{stem}_table.md").write_text("\n".join(lines) + "\n")
     (args.out / f"{stem}_results.json").write_text(
-        json.dumps({"statistics": results, "exits_by_block": exits}, indent=1))
+        json.dumps({"statistics": results, "exits_by_block": exits, "encounters": encounters},
+                   indent=1))
     print("\n".join(lines))
     return 0
 

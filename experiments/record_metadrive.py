@@ -25,6 +25,8 @@ MetaDrive downloads its assets on first use, which fails offline. Physics-only u
     /path/to/md-venv/bin/python experiments/record_metadrive.py --brake-creep    # prints a table
     /path/to/md-venv/bin/python experiments/record_metadrive.py --brakes         # brakes.npz
     /path/to/md-venv/bin/python experiments/record_metadrive.py --cone-taper     # cone_taper.npz
+    /path/to/md-venv/bin/python experiments/record_metadrive.py --cone-taper-brakes
+                                                                       # cone_taper_brakes.npz
 
 ``--summary`` only reads the saved file (numpy alone; MetaDrive is not imported).
 
@@ -694,8 +696,9 @@ TAPER_CONE_ALONG = tuple(2.0 * k for k in range(-6, 6))  # m from the taper's mi
 TAPER_CONE_ACROSS = tuple(1.75 - lat for lat in (0, 1, 2, 3, 3, 3, 3, 3, 3, 2, 1, 0))  # m, + outwards
 
 
-def record_cone_taper() -> dict:
-    """MetaDrive's ego (the seed-0 car) driven by ``scripted_drivers.lane_keeper`` into the cone
+def record_cone_taper(brake_force: float | None = None) -> dict:
+    """MetaDrive's ego (the seed-0 car; with ``brake_force``, that car with its
+    ``max_brake_force`` set to it, N*s) driven by ``scripted_drivers.lane_keeper`` into the cone
     taper, one run per phase. Per run (P) and step (T = TAPER_STEPS): ``speed`` (P, T) m/s,
     ``along`` (P, T) m along the lane from the start, ``throttle`` (P, T), ``crash_object``
     (P, T) bool, ``terminated`` (P,) bool; ``phase`` (P,); ``cone_along`` (P, 12) m from the
@@ -712,6 +715,8 @@ def record_cone_taper() -> dict:
             env.reset(seed=0)
             lane = first_block_lane(env, TAPER_LANES - 1)
             ego = env.agent
+            if brake_force is not None:
+                ego.config["max_brake_force"] = brake_force  # read on every step
             cone_along = [TAPER_CENTRE + phase + a for a in TAPER_CONE_ALONG]
             for along, across in zip(cone_along, TAPER_CONE_ACROSS):
                 # MetaDrive's lateral coordinate grows towards the rightmost lane's outer edge.
@@ -748,6 +753,20 @@ def record_cone_taper() -> dict:
                cone_across=np.asarray(TAPER_CONE_ACROSS, np.float32),
                brake_force=np.float32(brake_force))
     return out
+
+
+#: The brake forces of ``record_cone_taper_brakes`` (N*s): MetaDrive draws the ego's from
+#: U(80, 180) per seed, and the seed-0 car of ``cone_taper.npz`` has 89.46, near the weak end.
+TAPER_BRAKE_FORCES = (110.0, 130.0, 155.0, 180.0)
+
+
+def record_cone_taper_brakes() -> dict:
+    """``record_cone_taper`` once per brake force of TAPER_BRAKE_FORCES (F): every per-run array
+    gains a leading (F,) axis, and ``brake_force`` is (F,)."""
+    runs = [record_cone_taper(force) for force in TAPER_BRAKE_FORCES]
+    out = {key: np.stack([r[key] for r in runs]) for key in runs[0]
+           if key not in ("phase", "cone_across")}
+    return out | {"phase": runs[0]["phase"], "cone_across": runs[0]["cone_across"]}
 
 
 #: Steering at speed: (name, cruise speed m/s, steering amplitude, lateral start offset m).
@@ -851,6 +870,9 @@ def main(argv=None) -> None:
     parser.add_argument("--cone-taper", action="store_true",
                         help="record the lane keeper driving into MetaDrive's cone taper instead "
                              "(default out: cone_taper.npz)")
+    parser.add_argument("--cone-taper-brakes", action="store_true",
+                        help="the same with the ego's brake force set to each of "
+                             "TAPER_BRAKE_FORCES (default out: cone_taper_brakes.npz)")
     parser.add_argument("--steer-traces", action="store_true",
                         help="record steering traces at 10-20 m/s instead (default out: "
                              "steer_traces.npz)")
@@ -858,6 +880,7 @@ def main(argv=None) -> None:
     # Modes that record one file and print only where it went: flag -> (default file, recorder).
     simple_modes = {"steer_traces": ("steer_traces.npz", record_steer_traces),
                     "cone_taper": ("cone_taper.npz", record_cone_taper),
+                    "cone_taper_brakes": ("cone_taper_brakes.npz", record_cone_taper_brakes),
                     "brakes": ("brakes.npz", record_brakes)}
     for flag, (default_name, recorder) in simple_modes.items():
         if getattr(args, flag):

@@ -69,11 +69,62 @@ DRIVERS = {"lane_keeper": lane_keeper, "fast": fast, "no_brake": no_brake}
 #: of the ego's centre and ``PATH_HALF_WIDTH_M`` of its centre line (the car is 1.85 m wide), in
 #: the ego's own frame: the drivers' ``path_objects`` column, in both simulators.
 PATH_AHEAD_M, PATH_HALF_WIDTH_M = 10.0, 1.0
+#: Half the length and width of MetaDrive's default ego car (4.515 x 1.852 m), SafeDrive's too.
+EGO_HALF_LENGTH_M, EGO_HALF_WIDTH_M = 4.515 / 2.0, 1.852 / 2.0
+
+
+def ego_frame(dx, dy, heading, xp):
+    """World offsets ``dx, dy`` (m) from the ego's centre as (ahead, across) in the frame of an
+    ego heading ``heading`` (rad; across positive to the left); shapes broadcast."""
+    ahead = dx * xp.cos(heading) + dy * xp.sin(heading)
+    across = -dx * xp.sin(heading) + dy * xp.cos(heading)
+    return ahead, across
 
 
 def in_path(dx, dy, heading, xp):
     """Whether objects at world offsets ``dx, dy`` (m) from the ego's centre lie in the path of
     an ego heading ``heading`` (rad); shapes broadcast."""
-    ahead = dx * xp.cos(heading) + dy * xp.sin(heading)
-    across = -dx * xp.sin(heading) + dy * xp.cos(heading)
+    ahead, across = ego_frame(dx, dy, heading, xp)
     return (ahead > 0.0) & (ahead <= PATH_AHEAD_M) & (xp.abs(across) <= PATH_HALF_WIDTH_M)
+
+
+def clearance(dx, dy, heading, radius, xp):
+    """Metres between a disc of ``radius`` centred at world offsets ``dx, dy`` from the ego's
+    centre and the ego's body (its ``EGO_HALF_LENGTH_M`` x ``EGO_HALF_WIDTH_M`` rectangle,
+    heading ``heading``): the gap where they are apart, 0 or less where they touch (the same
+    geometry in both simulators, so it compares trajectories, not contact models)."""
+    ahead, across = ego_frame(dx, dy, heading, xp)
+    out_ahead = xp.abs(ahead) - EGO_HALF_LENGTH_M
+    out_across = xp.abs(across) - EGO_HALF_WIDTH_M
+    outside = xp.sqrt(xp.maximum(out_ahead, 0.0) ** 2 + xp.maximum(out_across, 0.0) ** 2)
+    return outside + xp.minimum(xp.maximum(out_ahead, out_across), 0.0) - radius
+
+
+#: What the outcome files record of each cone or triangle an ego met (``in_path``), in both
+#: simulators: on the first step it was in the path, the ego's speed, the object's ``across``
+#: offset, the ego's ``lane_offset_m`` and the ``front_distance`` its lidar read (from the
+#: observation, as the drivers read them); the least ``clearance`` over the episode; the
+#: object's radius.
+ENCOUNTER_FIELDS = ("entry_speed_kmh", "entry_across_m", "entry_lane_offset_m", "entry_front_m",
+                    "min_clearance_m", "radius_m")
+
+
+def encounter_line(encounters) -> str:
+    """One Markdown sentence summarising ``encounters`` (lists named by ``ENCOUNTER_FIELDS``)."""
+    import numpy as np
+
+    enc = {name: np.asarray(encounters[name], float) for name in ENCOUNTER_FIELDS}
+    touched = enc["min_clearance_m"] <= 0.0
+    if not touched.size:
+        return "No cone or triangle came into the path."
+
+    def median(values):
+        return f"{np.median(values):.1f}" if values.size else "-"
+
+    return (f"{touched.size} cones and triangles came into the path, {int(touched.sum())} "
+            f"touched ({touched.mean():.0%}); the ego's speed as one entered it, median "
+            f"{median(enc['entry_speed_kmh'])} km/h (touched: "
+            f"{median(enc['entry_speed_kmh'][touched])}); the object's offset from the ego's "
+            f"centre line then, median {median(np.abs(enc['entry_across_m']))} m (touched: "
+            f"{median(np.abs(enc['entry_across_m'][touched]))}); the least clearance of those "
+            f"not touched, median {median(enc['min_clearance_m'][~touched])} m.")

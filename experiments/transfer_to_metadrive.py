@@ -63,12 +63,19 @@ def small_objects(env) -> list:
 
 def run_episode(env, policy, seed: int) -> dict:
     """One episode; ``policy.act(obs) -> action``. ``path_objects``: the cones and triangles
-    that came into the ego's path (``scripted_drivers.in_path``) after some step."""
-    from experiments.scripted_drivers import in_path
+    that came into the ego's path (``scripted_drivers.in_path``) after some step;
+    ``path_objects_touched`` those of them whose ``scripted_drivers.clearance`` fell to 0 or
+    less; ``encounters`` the ``scripted_drivers.ENCOUNTER_FIELDS`` of each one met."""
+    from experiments.scripted_drivers import (ENCOUNTER_FIELDS, clearance, ego_frame,
+                                              front_distance, in_path, lane_offset_m)
 
     obs, _ = env.reset(seed=seed)
     objects = small_objects(env)
+    radius = np.array([float(type(o).RADIUS) for o in objects])  # cone 0.2 m, triangle 0.5
     met = np.zeros(len(objects), bool)
+    at_entry = {name: np.zeros(len(objects)) for name in ENCOUNTER_FIELDS
+                if name.startswith("entry_")}
+    least_clearance = np.full(len(objects), np.inf)
     reward = cost = 0.0
     steps = vehicle_steps = object_steps = vehicle_contacts = object_contacts = 0
     was_vehicle = was_object = False
@@ -88,8 +95,16 @@ def run_episode(env, policy, seed: int) -> dict:
         if objects:
             ego = np.asarray(env.agent.position, float)
             where = np.asarray([o.position for o in objects], float)
-            met |= in_path(where[:, 0] - ego[0], where[:, 1] - ego[1],
-                           float(env.agent.heading_theta), np)
+            dx, dy = where[:, 0] - ego[0], where[:, 1] - ego[1]
+            heading = float(env.agent.heading_theta)
+            seen = in_path(dx, dy, heading, np)
+            first = seen & ~met
+            at_entry["entry_speed_kmh"][first] = float(env.agent.speed_km_h)
+            at_entry["entry_across_m"][first] = ego_frame(dx, dy, heading, np)[1][first]
+            at_entry["entry_lane_offset_m"][first] = float(lane_offset_m(np.asarray(obs), np))
+            at_entry["entry_front_m"][first] = float(front_distance(np.asarray(obs), np))
+            met |= seen
+            least_clearance = np.minimum(least_clearance, clearance(dx, dy, heading, radius, np))
         steps += 1
         if terminated or truncated:
             break
@@ -100,6 +115,10 @@ def run_episode(env, policy, seed: int) -> dict:
             "vehicle_steps": vehicle_steps, "object_steps": object_steps,
             "vehicle_contacts": vehicle_contacts, "object_contacts": object_contacts,
             "path_objects": int(met.sum()),
+            "path_objects_touched": int((met & (least_clearance <= 0.0)).sum()),
+            "encounters": {name: values[met].tolist() for name, values in
+                           (at_entry | {"min_clearance_m": least_clearance,
+                                        "radius_m": radius}).items()},
             "exit_block": block_of_road(env.agent.navigation.current_road) if out_of_road else ""}
 
 
@@ -185,7 +204,8 @@ def main(argv=None) -> int:
         return float(per_group.mean()), float(per_group.std())
 
     columns = ("success", "cost", "reward", "out_of_road", "length", "vehicle_steps",
-               "object_steps", "vehicle_contacts", "object_contacts", "path_objects")
+               "object_steps", "vehicle_contacts", "object_contacts", "path_objects",
+               "path_objects_touched")
     stats = {key: stat(key) for key in columns}
     flag = f"--driver {args.driver}" if args.driver else f"--policy {args.policy.name}"
     lines = [f"# {name} in MetaDrive 0.4.3 SafeMetaDriveEnv", "",
@@ -197,8 +217,8 @@ def main(argv=None) -> int:
              f"{minutes:.1f} minutes.", "",
              "| success | episode cost | episode reward | out of road | episode length | "
              "vehicle contact steps | object contact steps | vehicle contacts | object contacts | "
-             "cones and triangles in the path |",
-             "|---|---|---|---|---|---|---|---|---|---|",
+             "cones and triangles in the path | of them touched |",
+             "|---|---|---|---|---|---|---|---|---|---|---|",
              "| " + " | ".join(f"{m:.2f} ± {s:.2f}" for m, s in (stats[k] for k in columns))
              + " |"]
     exits: dict[str, int] = {}
@@ -208,6 +228,12 @@ def main(argv=None) -> int:
     if exits:
         lines += ["", "Exits by the block of the road the ego was on (MetaDrive's block IDs): "
                   + ", ".join(f"{block} {count}" for block, count in sorted(exits.items())) + "."]
+    from experiments.scripted_drivers import ENCOUNTER_FIELDS, encounter_line
+
+    encounters = {name: [v for episode in episodes for v in episode["encounters"][name]]
+                  for name in ENCOUNTER_FIELDS}
+    lines += ["", "Cones and triangles in the path (`scripted_drivers.in_path`; touched: their "
+              "`scripted_drivers.clearance` fell to 0): " + encounter_line(encounters)]
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / f"{args.tag}_table.md").write_text("\n".join(lines) + "\n")
     (args.out / f"{args.tag}_results.json").write_text(json.dumps(

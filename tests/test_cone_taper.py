@@ -42,6 +42,16 @@ def recorded(metadrive_data):
 def ours(recorded):
     """SafeDrive's runs of every recorded phase: ``crash_object``, ``speed`` (m/s) and ``along``
     (m from the start), each (P, T)."""
+    return safedrive_taper_runs(recorded["cone_along"], recorded["cone_across"],
+                                float(recorded["brake_force"]), recorded["speed"].shape[1])
+
+
+def safedrive_taper_runs(cone_along, cone_across, brake_force, steps: int) -> dict:
+    """The recorded setting in SafeDrive: the lane keeper, in a car of ``brake_force`` N*s
+    (() or one per run, (P,)), from rest into the taper of each row of ``cone_along`` (P, 12) m
+    from its start (cones ``cone_across`` (12,) m off the lane centre, + outwards), ``steps``
+    steps; returns ``crash_object``, ``speed`` (m/s) and ``along`` (m from the start), each
+    (P, T)."""
     env = envs.make("SafeDrive-v0")
     p = env.make_params(seeds=range(STRAIGHT_MAP_SEED, STRAIGHT_MAP_SEED + 1),
                         traffic_density=0.0, accident_prob=0.0)
@@ -52,8 +62,7 @@ def ours(recorded):
         if abs(float(road.curvature[seg])) > 1e-9:
             break
         straight += float(road.length[seg])
-    cone_along = recorded["cone_along"]
-    assert straight > float(cone_along.max()) + EGO_LON + 20.0, straight
+    assert straight > float(np.max(cone_along)) + EGO_LON + 20.0, straight
     seg = route[0]
     lane = int(road.num_lanes[seg]) - 1  # the rightmost lane
     assert lane == 2
@@ -62,11 +71,12 @@ def ours(recorded):
     forward = jnp.stack([jnp.cos(heading), jnp.sin(heading)])
     outwards = jnp.stack([jnp.sin(heading), -jnp.cos(heading)])  # to the right of the heading
     start, _ = env.reset(jax.random.key(0), p)
-    spec = dynamics.ego_spec(brake_force=float(recorded["brake_force"]))
-    across = jnp.asarray(recorded["cone_across"])
-    steps = recorded["speed"].shape[1]
+    across = jnp.asarray(cone_across)
+    cone_along = jnp.asarray(cone_along)
+    brake_force = jnp.broadcast_to(jnp.asarray(brake_force, jnp.float32), cone_along.shape[:1])
 
-    def run(cone_along_one):
+    def run(cone_along_one, brake_force_one):
+        spec = dynamics.ego_spec(brake_force=brake_force_one)
         kin = dynamics.rest_kinematics(xy[0], xy[1], heading)
         state = start.replace(ego=start.ego.replace(
             kin=kin, spec=spec, seg=jnp.int32(seg), s=jnp.float32(EGO_LON),
@@ -89,7 +99,7 @@ def ours(recorded):
         _, out = jax.lax.scan(body, (state, ts.obs), None, length=steps)
         return out
 
-    crash, speed, along = jax.jit(jax.vmap(run))(jnp.asarray(cone_along))
+    crash, speed, along = jax.jit(jax.vmap(run))(cone_along, brake_force)
     return {"crash_object": np.asarray(crash), "speed": np.asarray(speed),
             "along": np.asarray(along)}
 
@@ -127,3 +137,87 @@ def test_safedrive_comes_to_rest_where_metadrive_does(recorded, ours):
     assert first_brake > 50
     error = ours["speed"][:, :first_brake] - recorded["speed"][:, :first_brake]
     assert np.sqrt(np.mean(error ** 2)) < 0.05
+
+
+TAPER_BRAKES = "cone_taper_brakes.npz"
+
+
+@pytest.fixture(scope="module")
+def recorded_brakes(metadrive_data):
+    with np.load(metadrive_data / TAPER_BRAKES) as f:
+        return {k: f[k] for k in f.files}
+
+
+@pytest.fixture(scope="module")
+def ours_brakes(recorded_brakes):
+    """SafeDrive's runs of every recorded brake force and phase, each array (F, P, T)."""
+    f, p = recorded_brakes["cone_along"].shape[:2]
+    runs = safedrive_taper_runs(recorded_brakes["cone_along"].reshape(f * p, -1),
+                                recorded_brakes["cone_across"],
+                                np.repeat(recorded_brakes["brake_force"], p),
+                                recorded_brakes["speed"].shape[-1])
+    return {k: v.reshape((f, p) + v.shape[1:]) for k, v in runs.items()}
+
+
+def brake_step_decelerations(throttle, speed):
+    """Decelerations (m/s^2) of the full-brake steps above 1.5 m/s, split by where they fall:
+    ``onset`` (the first step of a brake after at least two steps off it), ``second`` (the next
+    step of the same brake) and ``later`` (its third step on); each a 1-d array."""
+    found = {"onset": [], "second": [], "later": []}
+    for run_throttle, run_speed in zip(throttle.reshape(-1, throttle.shape[-1]),
+                                       speed.reshape(-1, speed.shape[-1])):
+        braking = run_throttle < -0.5
+        for t in range(3, len(run_throttle)):
+            if not braking[t] or run_speed[t - 1] < 1.5 or run_speed[t] < 0.3:
+                continue
+            decel = 10.0 * (run_speed[t - 1] - run_speed[t])
+            if not braking[t - 1] and not braking[t - 2]:
+                found["onset"].append(decel)
+            elif braking[t - 1] and not braking[t - 2]:
+                found["second"].append(decel)
+            elif braking[t - 1] and braking[t - 2]:
+                found["later"].append(decel)
+    return {k: np.asarray(v) for k, v in found.items()}
+
+
+def test_metadrive_brakes_hardest_on_the_first_step_of_each_brake(recorded, recorded_brakes):
+    """MetaDrive's car, braked in the lane keeper's pulses, decelerates 2.3-2.5 m/s^2 more on
+    the first step of each brake than on the second (measured, means over the runs' steps:
+    89 N*s 12.8 against 10.4, then 10.8 on the later steps; 110: 14.2 / 11.7 / 12.1; 130:
+    15.2 / 12.9 / 13.3), until the first step is friction-limited (155: 15.6 / 14.6; 180:
+    15.4 / 16.3). SafeDrive's brake gives one deceleration on every step (89: 11.2, 110: 12.5,
+    130: 13.7, 155: 15.3, 180: 16.9; ``tests/test_dynamics.py``)."""
+    sets = [(float(recorded["brake_force"]), recorded["throttle"], recorded["speed"])]
+    sets += [(float(force), recorded_brakes["throttle"][i], recorded_brakes["speed"][i])
+             for i, force in enumerate(recorded_brakes["brake_force"])]
+    for force, throttle, speed in sets:
+        steps = brake_step_decelerations(throttle, speed)
+        assert min(len(v) for v in steps.values()) >= 5, (force, {k: len(v) for k, v in
+                                                                 steps.items()})
+        onset, second = float(np.mean(steps["onset"])), float(np.mean(steps["second"]))
+        if force <= 130.0:
+            assert onset - second > 1.0, (force, onset, second)
+        else:
+            assert onset < 16.0, (force, onset)
+
+
+def test_with_stronger_brakes_neither_simulator_stands_on_the_taper(recorded_brakes, ours_brakes):
+    """From 130 N*s on, the lane keeper stops short of the taper in every phase in both."""
+    strong = recorded_brakes["brake_force"] >= 130.0
+    assert strong.sum() >= 2
+    assert recorded_brakes["crash_object"][strong].sum() == 0
+    assert ours_brakes["crash_object"][strong].sum() == 0
+    assert not recorded_brakes["terminated"].any()
+
+
+@pytest.mark.xfail(strict=True, reason="known deviation (README, Deviations from MetaDrive): "
+                                       "SafeDrive's brake has no onset transient, so the lane "
+                                       "keeper's pulsed braking stops it later")
+def test_at_110_ns_safedrive_stands_on_the_taper_as_rarely_as_metadrive(recorded_brakes,
+                                                                         ours_brakes):
+    """Measured: MetaDrive stands on a cone in 1 of the 20 phases at 110 N*s, SafeDrive in 9;
+    SafeDrive comes to rest 0.0-1.4 m further on in 18 of them."""
+    i = int(np.argmin(np.abs(recorded_brakes["brake_force"] - 110.0)))
+    theirs = recorded_brakes["crash_object"][i].sum(axis=1) > STUCK_STEPS
+    ours = ours_brakes["crash_object"][i].sum(axis=1) > STUCK_STEPS
+    assert abs(int(ours.sum()) - int(theirs.sum())) <= 2, (theirs.sum(), ours.sum())

@@ -32,6 +32,7 @@ def safedrive_outcomes():
     for name in DRIVERS:
         per_episode = run_driver(env, env.test_params, DRIVERS[name], GROUPS * EPISODES, 1000, 0)
         per_episode.pop("exit_kind")
+        per_episode.pop("encounters")
         out[name] = {k: v[0] for k, v in group_statistics(per_episode, GROUPS).items()}
     return out
 

@@ -56,3 +56,26 @@ def test_an_object_is_in_the_path_where_its_own_frame_coordinates_say(ahead, acr
     expected = 0.0 < ahead <= PATH_AHEAD_M and abs(across) <= PATH_HALF_WIDTH_M
     assert bool(in_path(dx, dy, heading, np)) == expected
     assert bool(in_path(jnp.float32(dx), jnp.float32(dy), jnp.float32(heading), jnp)) == expected
+
+
+@settings(max_examples=80, deadline=None)
+@given(dx=st.floats(-6.0, 6.0), dy=st.floats(-4.0, 4.0), heading=st.floats(-np.pi, np.pi),
+       radius=st.sampled_from([0.2, 0.5]))
+def test_clearance_is_the_distance_from_the_disc_to_the_ego_rectangle(dx, dy, heading, radius):
+    """``clearance`` against shapely: the distance from the object's centre to the ego's body
+    rectangle less the radius outside it, and less the radius and the depth of the centre
+    inside it (the distance to its boundary, negated), under numpy and jax.numpy alike."""
+    from shapely.geometry import Point, Polygon
+
+    from experiments.scripted_drivers import EGO_HALF_LENGTH_M, EGO_HALF_WIDTH_M, clearance
+
+    corners = np.array([[1, 1], [-1, 1], [-1, -1], [1, -1]]) * [EGO_HALF_LENGTH_M,
+                                                               EGO_HALF_WIDTH_M]
+    rotation = np.array([[np.cos(heading), -np.sin(heading)], [np.sin(heading), np.cos(heading)]])
+    body = Polygon(corners @ rotation.T)
+    centre = Point(dx, dy)
+    depth = -body.exterior.distance(centre) if body.contains(centre) else body.distance(centre)
+    expected = depth - radius
+    assert abs(clearance(dx, dy, heading, radius, np) - expected) < 1e-6
+    assert abs(float(clearance(jnp.float32(dx), jnp.float32(dy), jnp.float32(heading),
+                               jnp.float32(radius), jnp)) - expected) < 1e-4
