@@ -7,7 +7,9 @@ The bands are the issue's: success and out-of-road rates within 0.10, episode co
 SafeDrive-StrayLines-v1 (MetaDrive's misplaced ramp lines end episodes, as in MetaDrive) meets
 them except two, which the README reports and which are not asserted: the braking lane keeper's
 cost (10.1 against 0.2: in 1-2% of SafeDrive's episodes it stops on a cone and stands there; in
-MetaDrive's 400 it never touched one; the stop itself is MetaDrive's, ``tests/test_cone_taper.py``)
+MetaDrive's 400 it never touched one; MetaDrive's car stands on a cone too with a weak brake,
+but from 110 N*s on its stronger first brake step stops it short far more often,
+``tests/test_cone_taper.py``)
 and the fast driver's cost (30.7 against 50.2: fewer object contact steps, 28 against 46, over
 its shorter episodes). Since the lateral lag at the friction limit (``saturation_time_constant``)
 the fast driver's out-of-road rate is within the band (0.56 against 0.62; 0.52 before).
