@@ -11,6 +11,12 @@ rest with the second cone, 0.75 m off the lane centre, touching its front corner
 it stands there in contact and pays cost on every step. In MetaDrive that happened in 6 of the
 20 phases, for 313-317 of the 400 steps. This is the stop on a cone that a trained policy's
 heaviest episodes show; it is MetaDrive's behaviour, not an artefact of SafeDrive.
+
+``cone_taper_brakes.npz`` (``--cone-taper-brakes``) repeats the runs with brake forces of
+110-180 N*s, the range MetaDrive draws the ego's from. There MetaDrive's car rarely stands on
+the cone (1 of 80 runs), because the first step of each of its brake pulses decelerates more,
+and SafeDrive's does not model that first step: at 110 N*s it stands on the cone in 9 of 20
+phases (a strict xfail, a known deviation).
 """
 from __future__ import annotations
 
@@ -26,16 +32,21 @@ from envs.safedrive.types import road_view
 from experiments.scripted_drivers import lane_keeper
 
 TAPER = "cone_taper.npz"
+TAPER_BRAKES = "cone_taper_brakes.npz"  # the same runs with the stronger brakes
 #: A SafeDrive-v0 map whose route starts with 187 m of straight three-lane road.
 STRAIGHT_MAP_SEED = 1017
 EGO_LON = 5.0  # m along the lane, as recorded
 STUCK_STEPS = 100  # contact steps that mean the ego stood on a cone
 
 
+def load_recording(metadrive_data, name: str) -> dict:
+    with np.load(metadrive_data / name) as f:
+        return {k: f[k] for k in f.files}
+
+
 @pytest.fixture(scope="module")
 def recorded(metadrive_data):
-    with np.load(metadrive_data / TAPER) as f:
-        return {k: f[k] for k in f.files}
+    return load_recording(metadrive_data, TAPER)
 
 
 @pytest.fixture(scope="module")
@@ -139,13 +150,9 @@ def test_safedrive_comes_to_rest_where_metadrive_does(recorded, ours):
     assert np.sqrt(np.mean(error ** 2)) < 0.05
 
 
-TAPER_BRAKES = "cone_taper_brakes.npz"
-
-
 @pytest.fixture(scope="module")
 def recorded_brakes(metadrive_data):
-    with np.load(metadrive_data / TAPER_BRAKES) as f:
-        return {k: f[k] for k in f.files}
+    return load_recording(metadrive_data, TAPER_BRAKES)
 
 
 @pytest.fixture(scope="module")
