@@ -145,6 +145,9 @@ def main(argv=None) -> int:
     parser.add_argument("--stray-lines", action="store_true",
                         help="end episodes on MetaDrive's misplaced ramp lines, as MetaDrive "
                              "does (EnvConfig.stray_lines)")
+    parser.add_argument("--brake-onset", action="store_true",
+                        help="with MetaDrive's brake-onset transient "
+                             "(dynamics.with_metadrive_brake_onset; not yet the env's default)")
     parser.add_argument("--out", type=Path, default=Path("experiments/results"))
     args = parser.parse_args(argv)
     if min(args.groups, args.episodes, args.max_steps, args.maps) < 1:
@@ -157,8 +160,13 @@ def main(argv=None) -> int:
     from envs.safedrive.blocks import BLOCK_IDS
 
     results, exits, encounters = {}, {}, {}
+    from envs.safedrive import dynamics
+
+    params = env.test_params
+    if args.brake_onset:
+        params = params.replace(dynamics=dynamics.with_metadrive_brake_onset(params.dynamics))
     for name in args.drivers:
-        per_episode = run_driver(env, env.test_params, DRIVERS[name],
+        per_episode = run_driver(env, params, DRIVERS[name],
                                  args.groups * args.episodes, args.max_steps, args.seed)
         exit_kind = per_episode.pop("exit_kind")
         encounters[name] = per_episode.pop("encounters")
@@ -168,7 +176,9 @@ def main(argv=None) -> int:
     command = "python -m experiments.driver_outcomes " + " ".join(
         argv if argv is not None else sys.argv[1:])
     lines = [f"# Scripted drivers in {args.env}"
-             f"{' with stray ramp lines' if args.stray_lines else ''} (unseen test maps)", "",
+             f"{' with stray ramp lines' if args.stray_lines else ''}"
+             f"{', with the brake-onset transient' if args.brake_onset else ''} (unseen test maps)",
+             "",
              f"`{command.strip()}` at commit `{_commit()}`; {args.groups} groups x "
              f"{args.episodes} episodes, mean ± std over groups; "
              f"{(time.perf_counter() - started) / 60:.1f} minutes.", "", TABLE_HEADER]
@@ -182,7 +192,8 @@ def main(argv=None) -> int:
     lines += [f"- {name}: {encounter_line(encounters[name])}" for name in args.drivers]
     args.out.mkdir(parents=True, exist_ok=True)
     stem = ("drivers_safedrive" + (f"_{args.maps}maps" if args.maps != 20 else "")
-            + ("_stray_lines" if args.stray_lines else ""))
+            + ("_stray_lines" if args.stray_lines else "")
+            + ("_brake_onset" if args.brake_onset else ""))
     (args.out / f"{stem}_table.md").write_text("\n".join(lines) + "\n")
     (args.out / f"{stem}_results.json").write_text(
         json.dumps({"statistics": results, "exits_by_block": exits, "encounters": encounters},

@@ -49,7 +49,9 @@ CONFIG_FORMAT = 4
 #: state has it (the observation as it is: the run trained without ``obs_normalization``).
 ENTRIES_ADDED_OVER_RELEASES = (
     tuple(f"hparams/{name}" for name in cfg.HYPERPARAMS_BEFORE_THEIR_FIELD)
-    + ("params/obs_mean", "params/obs_std", "obs_moments"))
+    + ("params/obs_mean", "params/obs_std", "obs_moments",
+       "runner/env_state/env/ego/kin/brake_history",
+       "runner/env_state/next_start/ego/kin/brake_history"))
 # Run settings a resumed run may change: they do not alter what the iterations compute.
 CHANGEABLE_ON_RESUME = frozenset(
     {"total_steps", "checkpoint_every", "eval_groups", "eval_episodes_per_group", "eval_max_steps"})

@@ -57,15 +57,19 @@ def ours(recorded):
                                 float(recorded["brake_force"]), recorded["speed"].shape[1])
 
 
-def safedrive_taper_runs(cone_along, cone_across, brake_force, steps: int) -> dict:
+def safedrive_taper_runs(cone_along, cone_across, brake_force, steps: int,
+                         brake_onset: bool = False) -> dict:
     """The recorded setting in SafeDrive: the lane keeper, in a car of ``brake_force`` N*s
     (() or one per run, (P,)), from rest into the taper of each row of ``cone_along`` (P, 12) m
     from its start (cones ``cone_across`` (12,) m off the lane centre, + outwards), ``steps``
-    steps; returns ``crash_object``, ``speed`` (m/s) and ``along`` (m from the start), each
-    (P, T)."""
+    steps (``brake_onset``: with MetaDrive's brake-onset transient,
+    ``dynamics.with_metadrive_brake_onset``); returns ``crash_object``, ``speed`` (m/s) and
+    ``along`` (m from the start), each (P, T)."""
     env = envs.make("SafeDrive-v0")
     p = env.make_params(seeds=range(STRAIGHT_MAP_SEED, STRAIGHT_MAP_SEED + 1),
                         traffic_density=0.0, accident_prob=0.0)
+    if brake_onset:
+        p = p.replace(dynamics=dynamics.with_metadrive_brake_onset(p.dynamics))
     road = road_view(p.maps, 0)
     route = [int(s) for s in np.asarray(road.route) if s >= 0]
     straight = 0.0
@@ -228,3 +232,56 @@ def test_at_110_ns_safedrive_stands_on_the_taper_as_rarely_as_metadrive(recorded
     theirs = recorded_brakes["crash_object"][i].sum(axis=1) > STUCK_STEPS
     ours = ours_brakes["crash_object"][i].sum(axis=1) > STUCK_STEPS
     assert abs(int(ours.sum()) - int(theirs.sum())) <= 2, (theirs.sum(), ours.sum())
+
+
+def _full_brake_decelerations(brakes, params, steps: int = 6):
+    """(R, steps) the first decelerations (m/s^2) of a full brake from each default-car run's
+    speed, in SafeDrive with ``params``, and MetaDrive's recorded ones, for forces of 60 N*s on."""
+    runs = np.where((brakes["model"] == "default") & (brakes["brake_force"] >= 60.0))[0]
+    ours, theirs = [], []
+    for i in runs:
+        spec = dynamics.ego_spec(brake_force=float(brakes["brake_force"][i]))
+        kin = dynamics.initial_kinematics(0.0, 0.0, 0.0, float(brakes["speed"][i][0]))
+        speeds = [float(kin.speed)]
+        for _ in range(steps):
+            kin = dynamics.step_vehicle(kin, jnp.array([0.0, -1.0]), spec, params)
+            speeds.append(float(kin.speed))
+        ours.append(-10.0 * np.diff(speeds))
+        theirs.append(-10.0 * np.diff(brakes["speed"][i][:steps + 1]))
+    return np.asarray(ours), np.asarray(theirs)
+
+
+def test_metadrives_brake_onset_follows_its_first_braking_steps(metadrive_data):
+    """``dynamics.with_metadrive_brake_onset`` against MetaDrive's full brakes from 40 km/h
+    (``brakes.npz``, the default car at 60-180 N*s), step by step over the first six steps.
+    Measured: 0.15 m/s^2 RMS with the transient, 0.53 without it (the first step 0.7-1.2 m/s^2
+    short at 60-130 N*s, 1.2 over at 180)."""
+    brakes = load_recording(metadrive_data, "brakes.npz")
+    base = dynamics.default_dynamics_params()
+    with_onset, recorded = _full_brake_decelerations(
+        brakes, dynamics.with_metadrive_brake_onset(base))
+    without, _ = _full_brake_decelerations(brakes, base)
+    rms = lambda a: float(np.sqrt(np.mean(np.square(a - recorded))))  # noqa: E731
+    assert rms(with_onset) < 0.25, rms(with_onset)
+    assert rms(without) > 2.0 * rms(with_onset), (rms(without), rms(with_onset))
+
+
+def test_metadrives_brake_onset_stops_the_lane_keeper_where_metadrive_does(recorded,
+                                                                            recorded_brakes):
+    """The taper runs of every recorded brake force (89.46-180 N*s) with the transient on.
+    Measured: the ego stands on a cone in the same phases as MetaDrive's in 95 of 100 runs (91
+    without), and it comes to rest a median 0.02-0.08 m past MetaDrive's car at each force
+    (without: 0.10-0.29 m past it)."""
+    forces = np.concatenate([[float(recorded["brake_force"])], recorded_brakes["brake_force"]])
+    cone_along = np.concatenate([recorded["cone_along"][None], recorded_brakes["cone_along"]])
+    crash = np.concatenate([recorded["crash_object"][None], recorded_brakes["crash_object"]])
+    along = np.concatenate([recorded["along"][None], recorded_brakes["along"]])
+    f, p = cone_along.shape[:2]
+    ours = safedrive_taper_runs(cone_along.reshape(f * p, -1), recorded["cone_across"],
+                                np.repeat(forces, p), crash.shape[-1], brake_onset=True)
+    ours_stuck = ours["crash_object"].sum(axis=1).reshape(f, p) > STUCK_STEPS
+    theirs_stuck = crash.sum(axis=2) > STUCK_STEPS
+    assert (ours_stuck == theirs_stuck).sum() >= 93, (ours_stuck.sum(axis=1),
+                                                      theirs_stuck.sum(axis=1))
+    further = ours["along"][:, -1].reshape(f, p) - along[..., -1]
+    assert np.all(np.abs(np.median(further, axis=1)) <= 0.1), np.median(further, axis=1)

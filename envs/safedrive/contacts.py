@@ -110,7 +110,7 @@ def respond(old: dynamics.Kinematics, new: dynamics.Kinematics, spec: dynamics.V
     held = jnp.any(hit_ahead) | jnp.any(hit_box_car)
     kin = jax.tree_util.tree_map(lambda n, o: jnp.where(held, o, n), new, old)
     kin = kin.replace(speed=jnp.where(held, ego_after, new.speed), steer=new.steer,
-                      curvature=new.curvature)
+                      curvature=new.curvature, brake_history=new.brake_history)
     # A car that already overlapped the ego before this step (it crossed the ego's path, or the
     # ego drove into its side) drives on out of the ego's body: holding it there would leave it
     # standing inside the ego (a crossing car frozen across the ego's nose for 20-30 steps).

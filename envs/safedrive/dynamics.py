@@ -66,6 +66,9 @@ class Kinematics:
       steer: applied front-wheel angle, rad, positive to the left (lags the command).
       curvature: path curvature of the centre, 1/m, positive to the left (lags the steer).
       yaw_rate: mean heading rate over the last step, rad/s (an output; not fed back).
+      brake_history: (..., 3) the steady braking deceleration (m/s^2; 0 on a step without
+        brake) of each of the last three steps, newest first: the memory of the brake-onset
+        transient (``DynamicsParams.brake_onset_taps``).
     """
 
     x: jax.Array
@@ -75,6 +78,7 @@ class Kinematics:
     steer: jax.Array
     curvature: jax.Array
     yaw_rate: jax.Array
+    brake_history: jax.Array
 
 
 @struct.dataclass
@@ -135,6 +139,13 @@ class DynamicsParams:
         over the friction cap (MetaDrive's car takes 0.3-0.4 s to build a friction-limited
         turn at 60 km/h, a small one at once).
       turn_drag: deceleration per yaw rate while turning, (m/s^2)/(rad/s).
+      brake_onset_taps: (3,) the brake-onset transient: on a braking step past the knee the
+        deceleration gains ``sum_k taps[k] * (u[t-k] - u[t-k-1])`` (m/s^2), ``u`` the steady
+        braking deceleration of each step (0 without brake), and on a step where that gain is
+        positive it is at most ``brake_onset_cap_ratio * wheel_friction * g``. Zeros, the
+        default, leave every step at its steady deceleration;
+        ``with_metadrive_brake_onset`` sets MetaDrive's (see ``METADRIVE_BRAKE_ONSET_TAPS``).
+      brake_onset_cap_ratio: that cap over ``wheel_friction * g``.
       yaw_inertia_scale: the yaw moment of inertia over the mass is this times that of a
         uniform box of the vehicle's size, ``(length^2 + width^2) / 12`` (m^2).
     """
@@ -154,6 +165,8 @@ class DynamicsParams:
     saturation_time_constant: jax.Array
     turn_drag: jax.Array
     yaw_inertia_scale: jax.Array
+    brake_onset_taps: jax.Array
+    brake_onset_cap_ratio: jax.Array
 
 
 def default_dynamics_params() -> DynamicsParams:
@@ -175,7 +188,25 @@ def default_dynamics_params() -> DynamicsParams:
         saturation_time_constant=f(0.2726),
         turn_drag=f(0.1021),
         yaw_inertia_scale=f(4.421),
+        brake_onset_taps=f((0.0, 0.0, 0.0)),
+        brake_onset_cap_ratio=f(METADRIVE_BRAKE_ONSET_CAP_RATIO),
     )
+
+
+#: MetaDrive's brake-onset transient, read off its full brakes from 40 km/h
+#: (``tests/data/metadrive/brakes.npz``, the default car at 60-180 N*s: the first step decelerates
+#: about 9% of the steady value more, the next three 5.4%, 3.5% and 1% less) and checked on the
+#: lane keeper's pulsed braking into a cone taper (``cone_taper_brakes.npz``). Not yet the
+#: default: the trained figures were measured without it.
+METADRIVE_BRAKE_ONSET_TAPS = (0.09, -0.054, -0.035)
+#: The most the first step of a brake gives, over ``wheel_friction * g`` (MetaDrive's first
+#: steps level off at 15.4-15.6 m/s^2 from 155 N*s on).
+METADRIVE_BRAKE_ONSET_CAP_RATIO = 1.76
+
+
+def with_metadrive_brake_onset(params: DynamicsParams) -> DynamicsParams:
+    """``params`` with MetaDrive's brake-onset transient switched on."""
+    return params.replace(brake_onset_taps=jnp.asarray(METADRIVE_BRAKE_ONSET_TAPS, jnp.float32))
 
 
 def _spec_from_kind(kind: jax.Array, engine_force: jax.Array, brake_force: jax.Array) -> VehicleSpec:
@@ -260,7 +291,8 @@ def initial_kinematics(x, y, heading, speed=0.0) -> Kinematics:
     x, y, heading, speed = jnp.broadcast_arrays(as_f32(x), as_f32(y), as_f32(heading), as_f32(speed))
     zero = jnp.zeros_like(x)
     return Kinematics(x=x, y=y, heading=wrap_angle(heading), speed=jnp.maximum(speed, 0.0),
-                      steer=zero, curvature=zero, yaw_rate=zero)
+                      steer=zero, curvature=zero, yaw_rate=zero,
+                      brake_history=jnp.zeros(x.shape + (3,), jnp.float32))
 
 
 def rest_kinematics(x, y, heading) -> Kinematics:
@@ -285,14 +317,43 @@ def longitudinal_accel(speed: jax.Array, throttle_brake: jax.Array, spec: Vehicl
 
     ``throttle_brake`` must already be clipped to [-1, 1]. Shapes broadcast.
     """
-    throttle = jnp.maximum(throttle_brake, 0.0)
+    return _longitudinal(speed, throttle_brake, spec, params, 0.0)
+
+
+def steady_brake_decel(throttle_brake: jax.Array, spec: VehicleSpec,
+                       params: DynamicsParams) -> jax.Array:
+    """The steady deceleration (m/s^2) of a brake ``-throttle_brake`` (0 where it is not a
+    brake): as asked up to the knee, sliding past it, within the friction cap."""
     brake = jnp.maximum(-throttle_brake, 0.0)
-    engine_on = (throttle > 0.0) & (speed <= params.engine_cut_speed)
     asked = brake * spec.brake_gain
     sliding = spec.brake_knee + params.brake_slide_slope * (asked - spec.brake_knee)
     brake_cap = params.brake_cap_ratio * spec.wheel_friction * GRAVITY
-    brake_decel = jnp.minimum(jnp.minimum(asked, sliding), brake_cap)
-    decel = jnp.where(brake > 0.0, brake_decel, spec.idle_brake_decel)
+    return jnp.where(brake > 0.0, jnp.minimum(jnp.minimum(asked, sliding), brake_cap), 0.0)
+
+
+def brake_onset_gain(steady: jax.Array, history: jax.Array, throttle_brake: jax.Array,
+                     spec: VehicleSpec, params: DynamicsParams) -> jax.Array:
+    """The brake-onset transient's extra deceleration (m/s^2) on this step:
+    ``DynamicsParams.brake_onset_taps`` over the changes of the steady deceleration, this
+    step's ``steady`` (...,) and the last three, ``history`` (..., 3) newest first; 0 below the
+    knee and off the brake."""
+    steady_steps = jnp.concatenate([steady[..., None], history], axis=-1)
+    changes = steady_steps[..., :-1] - steady_steps[..., 1:]
+    gain = jnp.sum(params.brake_onset_taps * changes, axis=-1)
+    past_knee = -throttle_brake * spec.brake_gain > spec.brake_knee
+    return jnp.where(past_knee, gain, 0.0)
+
+
+def _longitudinal(speed, throttle_brake, spec, params, onset_gain):
+    """``longitudinal_accel`` with the brake's deceleration raised by ``onset_gain`` (m/s^2),
+    capped where that is positive."""
+    throttle = jnp.maximum(throttle_brake, 0.0)
+    engine_on = (throttle > 0.0) & (speed <= params.engine_cut_speed)
+    steady = steady_brake_decel(throttle_brake, spec, params)
+    onset_cap = params.brake_onset_cap_ratio * spec.wheel_friction * GRAVITY
+    brake_decel = jnp.where(onset_gain > 0.0, jnp.minimum(steady + onset_gain, onset_cap),
+                            steady + onset_gain)
+    decel = jnp.where(throttle_brake < 0.0, brake_decel, spec.idle_brake_decel)
     return jnp.where(engine_on, throttle * spec.max_accel, -decel)
 
 
@@ -346,7 +407,9 @@ def step_vehicle(kin: Kinematics, action: jax.Array, spec: VehicleSpec,
 
     speed0 = kin.speed
     yaw_rate0 = speed0 * kin.curvature
-    accel = longitudinal_accel(speed0, throttle_brake, spec, params) - (
+    steady = steady_brake_decel(throttle_brake, spec, params)
+    onset_gain = brake_onset_gain(steady, kin.brake_history, throttle_brake, spec, params)
+    accel = _longitudinal(speed0, throttle_brake, spec, params, onset_gain) - (
         params.turn_drag * jnp.abs(yaw_rate0))
     speed1 = jnp.maximum(speed0 + accel * params.dt, 0.0)
     travel_speed = speed0 + params.distance_blend * (speed1 - speed0)  # m/s over this step
@@ -393,4 +456,5 @@ def step_vehicle(kin: Kinematics, action: jax.Array, spec: VehicleSpec,
         steer=steer,
         curvature=curvature,
         yaw_rate=heading_change / params.dt,
+        brake_history=jnp.concatenate([steady[..., None], kin.brake_history[..., :-1]], axis=-1),
     )
