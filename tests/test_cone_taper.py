@@ -16,7 +16,8 @@ heaviest episodes show; it is MetaDrive's behaviour, not an artefact of SafeDriv
 110-180 N*s, the range MetaDrive draws the ego's from. There MetaDrive's car rarely stands on
 the cone (1 of 80 runs), because the first step of each of its brake pulses decelerates more,
 and SafeDrive's does not model that first step: at 110 N*s it stands on the cone in 9 of 20
-phases (a strict xfail, a known deviation).
+phases (a strict xfail, a known deviation). ``dynamics.with_metadrive_brake_onset`` models
+that first step; with it the runs of all five brake forces agree with MetaDrive's.
 """
 from __future__ import annotations
 
@@ -222,8 +223,9 @@ def test_with_stronger_brakes_neither_simulator_stands_on_the_taper(recorded_bra
 
 
 @pytest.mark.xfail(strict=True, reason="known deviation (README, Deviations from MetaDrive): "
-                                       "SafeDrive's brake has no onset transient, so the lane "
-                                       "keeper's pulsed braking stops it later")
+                                       "SafeDrive's default brake has no onset transient, so "
+                                       "the lane keeper's pulsed braking stops it later "
+                                       "(dynamics.with_metadrive_brake_onset is the option)")
 def test_at_110_ns_safedrive_stands_on_the_taper_as_rarely_as_metadrive(recorded_brakes,
                                                                          ours_brakes):
     """Measured: MetaDrive stands on a cone in 1 of the 20 phases at 110 N*s, SafeDrive in 9;
