@@ -17,7 +17,7 @@ heaviest episodes show; it is MetaDrive's behaviour, not an artefact of SafeDriv
 the cone (1 of 80 runs), because the first step of each of its brake pulses decelerates more,
 and SafeDrive's does not model that first step: at 110 N*s it stands on the cone in 9 of 20
 phases (a strict xfail, a known deviation). ``dynamics.with_metadrive_brake_onset`` models
-that first step; with it the runs of all five brake forces agree with MetaDrive's.
+that first step; with it 95 of the 100 runs stand on a cone or stop short as MetaDrive's do.
 """
 from __future__ import annotations
 
