@@ -351,19 +351,26 @@ def _random_state(seed: int, shape: tuple[int, ...]):
     rng = np.random.default_rng(seed)
     f = lambda lo, hi: rng.uniform(lo, hi, shape).astype(np.float32)  # noqa: E731
     kin = dyn.Kinematics(x=f(-100, 100), y=f(-100, 100), heading=f(-3.1, 3.1), speed=f(0, 22),
-                         steer=f(-0.5, 0.5), curvature=f(-0.1, 0.1), yaw_rate=f(-1, 1))
+                         steer=f(-0.5, 0.5), curvature=f(-0.1, 0.1), yaw_rate=f(-1, 1),
+                         brake_history=rng.uniform(0, 15, shape + (3,)).astype(np.float32))
     action = rng.uniform(-1.2, 1.2, shape + (2,)).astype(np.float32)
     return kin, action
+
+
+#: The defaults and the same with MetaDrive's brake-onset transient (which reads brake_history).
+BOTH_PARAMS = (PARAMS, dyn.with_metadrive_brake_onset(PARAMS))
 
 
 @SETTINGS
 @given(seed=st.integers(0, 2**31 - 1))
 def test_jit_matches_eager(seed):
     kin, action = _random_state(seed, (N_VEHICLES,))
-    eager = _fields(dyn.step_vehicle(kin, jnp.asarray(action), MIXED_SPEC, PARAMS))
-    jitted = _fields(step(kin, jnp.asarray(action), MIXED_SPEC, PARAMS))
-    for name in eager:
-        np.testing.assert_allclose(jitted[name], eager[name], rtol=1e-5, atol=1e-5, err_msg=name)
+    for params in BOTH_PARAMS:
+        eager = _fields(dyn.step_vehicle(kin, jnp.asarray(action), MIXED_SPEC, params))
+        jitted = _fields(step(kin, jnp.asarray(action), MIXED_SPEC, params))
+        for name in eager:
+            np.testing.assert_allclose(jitted[name], eager[name], rtol=1e-5, atol=1e-5,
+                                       err_msg=name)
 
 
 BATCH_SPEC = dyn.sample_traffic_spec(jax.random.key(3), (2, 3))
@@ -374,15 +381,16 @@ BATCH_SPEC = dyn.sample_traffic_spec(jax.random.key(3), (2, 3))
 def test_batched_matches_unbatched(seed):
     """A (2 envs, 3 vehicles) batch equals stepping each vehicle on its own (scalar shapes)."""
     kin, action = _random_state(seed, (2, 3))
-    batched = _fields(step(kin, jnp.asarray(action), BATCH_SPEC, PARAMS))
-    for i in range(2):
-        for j in range(3):
-            one = jax.tree.map(lambda a: a[i, j], kin)
-            spec = jax.tree.map(lambda a: a[i, j], BATCH_SPEC)
-            single = _fields(step(one, jnp.asarray(action[i, j]), spec, PARAMS))
-            for name in batched:
-                np.testing.assert_allclose(batched[name][i, j], single[name], rtol=1e-5,
-                                           atol=1e-5, err_msg=name)
+    for params in BOTH_PARAMS:
+        batched = _fields(step(kin, jnp.asarray(action), BATCH_SPEC, params))
+        for i in range(2):
+            for j in range(3):
+                one = jax.tree.map(lambda a: a[i, j], kin)
+                spec = jax.tree.map(lambda a: a[i, j], BATCH_SPEC)
+                single = _fields(step(one, jnp.asarray(action[i, j]), spec, params))
+                for name in batched:
+                    np.testing.assert_allclose(batched[name][i, j], single[name], rtol=1e-5,
+                                               atol=1e-5, err_msg=name)
 
 
 def test_params_can_be_vmapped_for_sweeps():

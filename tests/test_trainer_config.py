@@ -254,3 +254,36 @@ def test_a_log_std_bound_on_more_entries_than_the_action_has_is_refused():
                           window_length=2, log_std_bound_dims=env.action_size + 1)
     with pytest.raises(ValueError, match=rf"log_std_bound_dims must be in \[0, {env.action_size}\]"):
         make_trainer(config, env, env.default_params)
+
+
+def test_the_env_state_entries_added_over_releases_name_safedrive_batch_state_leaves():
+    """Each ``runner/...`` path of ``train.ENTRIES_ADDED_OVER_RELEASES`` names a leaf of a
+    SafeDrive train state's runner (its state dict, built from shapes alone), and
+    ``checkpoint.with_entries_from`` puts a stripped one back."""
+    import envs
+    from flax import serialization
+
+    from lstc_jax import checkpoint as ckpt
+    from lstc_jax.train import ENTRIES_ADDED_OVER_RELEASES
+
+    env = envs.make("SafeDrive-v0")
+    batch = envs.AutoResetBatch(env, 2)
+    batch_state = jax.eval_shape(batch.reset, jax.random.key(0), env.default_params)[0]
+    template = {"runner": {"env_state": serialization.to_state_dict(batch_state)}}
+    paths = [p for p in ENTRIES_ADDED_OVER_RELEASES if p.startswith("runner/")]
+    assert paths
+    for path in paths:
+        *parents, leaf = path.split("/")
+        node = template
+        for name in parents:
+            node = node[name]
+        assert leaf in node, path
+        stripped = jax.tree.map(lambda x: x, template)  # a copy of the nested dicts
+        node = stripped
+        for name in parents:
+            node = node[name]
+        del node[leaf]
+        restored = ckpt.with_entries_from(stripped, template, (path,))
+        for name in parents:
+            restored = restored[name]
+        assert restored[leaf] is not None and restored[leaf].shape == (2, 3), path
