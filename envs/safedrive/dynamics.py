@@ -317,7 +317,8 @@ def longitudinal_accel(speed: jax.Array, throttle_brake: jax.Array, spec: Vehicl
 
     ``throttle_brake`` must already be clipped to [-1, 1]. Shapes broadcast.
     """
-    return _longitudinal(speed, throttle_brake, spec, params, 0.0)
+    return _longitudinal(speed, throttle_brake, spec, params,
+                         steady_brake_decel(throttle_brake, spec, params))
 
 
 def steady_brake_decel(throttle_brake: jax.Array, spec: VehicleSpec,
@@ -344,15 +345,20 @@ def brake_onset_gain(steady: jax.Array, history: jax.Array, throttle_brake: jax.
     return jnp.where(past_knee, gain, 0.0)
 
 
-def _longitudinal(speed, throttle_brake, spec, params, onset_gain):
-    """``longitudinal_accel`` with the brake's deceleration raised by ``onset_gain`` (m/s^2),
-    capped where that is positive."""
+def onset_brake_decel(steady: jax.Array, onset_gain: jax.Array, spec: VehicleSpec,
+                      params: DynamicsParams) -> jax.Array:
+    """The braking deceleration (m/s^2) of a step: ``steady`` plus the ``onset_gain``
+    (``brake_onset_gain``), at most ``brake_onset_cap_ratio * wheel_friction * g`` where the
+    gain is positive."""
+    onset_cap = params.brake_onset_cap_ratio * spec.wheel_friction * GRAVITY
+    return jnp.where(onset_gain > 0.0, jnp.minimum(steady + onset_gain, onset_cap),
+                     steady + onset_gain)
+
+
+def _longitudinal(speed, throttle_brake, spec, params, brake_decel):
+    """``longitudinal_accel`` with ``brake_decel`` (m/s^2) as the deceleration of a brake."""
     throttle = jnp.maximum(throttle_brake, 0.0)
     engine_on = (throttle > 0.0) & (speed <= params.engine_cut_speed)
-    steady = steady_brake_decel(throttle_brake, spec, params)
-    onset_cap = params.brake_onset_cap_ratio * spec.wheel_friction * GRAVITY
-    brake_decel = jnp.where(onset_gain > 0.0, jnp.minimum(steady + onset_gain, onset_cap),
-                            steady + onset_gain)
     decel = jnp.where(throttle_brake < 0.0, brake_decel, spec.idle_brake_decel)
     return jnp.where(engine_on, throttle * spec.max_accel, -decel)
 
@@ -409,7 +415,8 @@ def step_vehicle(kin: Kinematics, action: jax.Array, spec: VehicleSpec,
     yaw_rate0 = speed0 * kin.curvature
     steady = steady_brake_decel(throttle_brake, spec, params)
     onset_gain = brake_onset_gain(steady, kin.brake_history, throttle_brake, spec, params)
-    accel = _longitudinal(speed0, throttle_brake, spec, params, onset_gain) - (
+    brake_decel = onset_brake_decel(steady, onset_gain, spec, params)
+    accel = _longitudinal(speed0, throttle_brake, spec, params, brake_decel) - (
         params.turn_drag * jnp.abs(yaw_rate0))
     speed1 = jnp.maximum(speed0 + accel * params.dt, 0.0)
     travel_speed = speed0 + params.distance_blend * (speed1 - speed0)  # m/s over this step
