@@ -108,7 +108,7 @@ def run_driver(env, params, driver, num_episodes: int, max_steps: int, seed: int
     keys = jax.random.split(jax.random.key(seed), num_episodes)
     columns, met = jax.tree.map(np.asarray, rollout(keys))
     encounters = {name: met[name][met["met"]].tolist() for name in ENCOUNTER_FIELDS}
-    return {k: v for k, v in columns.items()} | {"encounters": encounters}
+    return columns | {"encounters": encounters}
 
 
 def group_statistics(per_episode: dict, groups: int) -> dict:
@@ -159,9 +159,9 @@ def main(argv=None) -> int:
     started = time.perf_counter()
     from envs.safedrive.blocks import BLOCK_IDS
 
-    results, exits, encounters = {}, {}, {}
     from envs.safedrive import dynamics
 
+    results, exits, encounters = {}, {}, {}
     params = env.test_params
     if args.brake_onset:
         params = params.replace(dynamics=dynamics.with_metadrive_brake_onset(params.dynamics))

@@ -35,6 +35,9 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+from experiments.scripted_drivers import (DRIVERS, ENCOUNTER_FIELDS, clearance,  # noqa: E402
+                                          ego_frame, encounter_line, front_distance, in_path,
+                                          lane_offset_m)
 from lstc_jax.portable_policy import NumpyPolicy  # noqa: E402  (numpy only)
 
 NUM_MAPS = 20
@@ -66,9 +69,6 @@ def run_episode(env, policy, seed: int) -> dict:
     that came into the ego's path (``scripted_drivers.in_path``) after some step;
     ``path_objects_touched`` those of them whose ``scripted_drivers.clearance`` fell to 0 or
     less; ``encounters`` the ``scripted_drivers.ENCOUNTER_FIELDS`` of each one met."""
-    from experiments.scripted_drivers import (ENCOUNTER_FIELDS, clearance, ego_frame,
-                                              front_distance, in_path, lane_offset_m)
-
     obs, _ = env.reset(seed=seed)
     objects = small_objects(env)
     radius = np.array([float(type(o).RADIUS) for o in objects])  # cone 0.2 m, triangle 0.5
@@ -135,8 +135,6 @@ class ScriptedDriver:
     """A driver of ``experiments.scripted_drivers`` behind the policy interface."""
 
     def __init__(self, name: str):
-        from experiments.scripted_drivers import DRIVERS
-
         self.name, self._act = name, DRIVERS[name]
 
     def act(self, obs):
@@ -228,8 +226,6 @@ def main(argv=None) -> int:
     if exits:
         lines += ["", "Exits by the block of the road the ego was on (MetaDrive's block IDs): "
                   + ", ".join(f"{block} {count}" for block, count in sorted(exits.items())) + "."]
-    from experiments.scripted_drivers import ENCOUNTER_FIELDS, encounter_line
-
     encounters = {name: [v for episode in episodes for v in episode["encounters"][name]]
                   for name in ENCOUNTER_FIELDS}
     lines += ["", "Cones and triangles in the path (`scripted_drivers.in_path`; touched: their "
