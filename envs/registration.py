@@ -33,7 +33,8 @@ def _camel(name: str) -> str:
 DEFAULT_ENV_ID = "SafeDrive-v1"
 _REGISTRY = {"SafeDrive-v1": _maker(block_vocabulary="full"), "SafeDrive-v0": _maker(),
              "SafeDriveFull-v0": _maker(block_vocabulary="full"),
-             "SafeDrive-StrayLines-v1": _maker(block_vocabulary="full", stray_lines=True)}
+             "SafeDrive-StrayLines-v1": _maker(block_vocabulary="full", stray_lines=True),
+             "SafeDrive-BrakeOnset-v1": _maker(block_vocabulary="full", brake_onset=True)}
 _REGISTRY.update({f"SafeDrive-{_camel(name)}-v0": _maker(scenario=name) for name in SCENARIOS})
 
 

@@ -1085,3 +1085,27 @@ def test_stray_lines_are_a_static_switch_that_leaves_the_maps_alone():
     on = EnvConfig(block_vocabulary="full", stray_lines=True, num_train_maps=2, num_test_maps=1)
     off = EnvConfig(block_vocabulary="full", num_train_maps=2, num_test_maps=1)
     assert on.map_bank(1000, 2) is off.map_bank(1000, 2)  # one cached bank for both
+
+
+def test_brake_onset_is_a_static_switch_of_the_default_dynamics_only():
+    """``SafeDrive-BrakeOnset-v1`` differs from ``SafeDrive-v1`` in the brake-onset taps of its
+    default and test params alone (MetaDrive's, ``dynamics.METADRIVE_BRAKE_ONSET_TAPS``), on the
+    same cached map banks."""
+    from envs.safedrive import dynamics
+
+    with pytest.raises(ValueError, match="brake_onset must be True or False"):
+        EnvConfig(brake_onset="yes")
+    small = dict(num_train_maps=2, num_test_maps=1)
+    on, off = envs.make("SafeDrive-BrakeOnset-v1", **small), envs.make("SafeDrive-v1", **small)
+    with pytest.raises(ValueError, match="fixed by this env id"):
+        envs.make("SafeDrive-BrakeOnset-v1", brake_onset=False)
+    for params_on, params_off in ((on.default_params, off.default_params),
+                                  (on.test_params, off.test_params)):
+        np.testing.assert_allclose(np.asarray(params_on.dynamics.brake_onset_taps),
+                                   dynamics.METADRIVE_BRAKE_ONSET_TAPS, rtol=1e-6)
+        np.testing.assert_array_equal(np.asarray(params_off.dynamics.brake_onset_taps), 0.0)
+        same = params_on.replace(dynamics=params_on.dynamics.replace(
+            brake_onset_taps=params_off.dynamics.brake_onset_taps))
+        for a, b in zip(jax.tree_util.tree_leaves(same), jax.tree_util.tree_leaves(params_off)):
+            np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    assert on.config.map_bank(1000, 2) is off.config.map_bank(1000, 2)

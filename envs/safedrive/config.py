@@ -75,13 +75,15 @@ class EnvConfig:
     block_vocabulary: str = "straight_curve"
     scenario: str | None = None
     stray_lines: bool = False
+    brake_onset: bool = False
 
     def __post_init__(self):
         _check("num_blocks", self.num_blocks, 1, 12, integer=True)
         _check("num_lanes", self.num_lanes, 1, 6, integer=True)
         _check("lane_width", self.lane_width, 2.0, 6.0)
-        if not isinstance(self.stray_lines, bool):
-            raise ValueError(f"stray_lines must be True or False, got {self.stray_lines!r}")
+        for flag in ("stray_lines", "brake_onset"):
+            if not isinstance(getattr(self, flag), bool):
+                raise ValueError(f"{flag} must be True or False, got {getattr(self, flag)!r}")
         if self.block_vocabulary not in generator.VOCABULARIES:
             raise ValueError(f"block_vocabulary must be one of {sorted(generator.VOCABULARIES)}, "
                              f"got {self.block_vocabulary!r}")
@@ -121,7 +123,8 @@ class EnvConfig:
         """The ``RoadMap`` bank of the maps of seeds ``[start_seed, start_seed + num_maps)``
         (made once per process and config). Cached without the traffic slots, which
         ``traffic_slots`` resolves from these very banks."""
-        return _map_bank(dataclasses.replace(self, max_traffic=1, stray_lines=False), start_seed,
+        return _map_bank(dataclasses.replace(self, max_traffic=1, stray_lines=False,
+                                             brake_onset=False), start_seed,
                          num_maps)
 
     def map_spec(self, max_segments: int | None | str = "config"):

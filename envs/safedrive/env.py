@@ -100,9 +100,12 @@ class SafeDriveEnv(Environment[State, EnvParams]):
         if unknown:
             raise ValueError(f"unknown EnvParams field(s): {sorted(unknown)}")
         # Every leaf strongly typed (an explicit dtype), so no value ever changes the signature.
+        default_dynamics = dynamics.default_dynamics_params()
+        if c.brake_onset:
+            default_dynamics = dynamics.with_metadrive_brake_onset(default_dynamics)
         defaults = jax.tree_util.tree_map(
             lambda x: jnp.asarray(x, dtype=jnp.asarray(x).dtype),
-            EnvParams(maps=maps, dynamics=dynamics.default_dynamics_params()))
+            EnvParams(maps=maps, dynamics=default_dynamics))
         for name, value in overrides.items():
             if name not in ("maps", "dynamics"):
                 try:
