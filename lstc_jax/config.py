@@ -32,6 +32,7 @@ from lstc_jax.losses import PENALTY_SCALES, VALIDATION_BASELINES
 ALGORITHMS = tuple(agents.REGISTRY)
 COST_NORMALIZATIONS = ("none", "running_std")
 OBS_NORMALIZATIONS = ("none", "running")
+COST_ADVANTAGE_NORMALIZATIONS = ("center", "standardize")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -68,6 +69,10 @@ class StaticConfig:
       cost_normalization: ``"none"`` or ``"running_std"`` (OmniSafe's ``cost_normalize``: the
         per-step costs that the cost value net and the cost advantages see are divided by
         their running standard deviation; J_c stays in raw cost units).
+      cost_advantage_normalization: ``"center"`` (OmniSafe's ``standardized_cost_adv``: the
+        cost advantages minus their batch mean, in cost units, while the reward advantages are
+        standardised) or ``"standardize"`` (the cost advantages standardised too, so that
+        ``lambda_l`` weighs one standard deviation of each against the other).
       penalty_scale: ``"none"`` (Eq. 16 as printed) or ``"one_plus_lambda"`` (OmniSafe: the
         penalised advantage divided by ``1 + lambda_l + lambda_s``).
       log_std_bound_dims: how many leading action entries the log std bound
@@ -97,6 +102,7 @@ class StaticConfig:
     validation_baseline: str = "none"
     log_std_bound_dims: int = 0
     obs_normalization: str = "none"
+    cost_advantage_normalization: str = "center"
 
     @property
     def batch_size(self) -> int:
@@ -305,6 +311,7 @@ def validate_static(config: StaticConfig) -> StaticConfig:
                           ("cost_estimate", COST_ESTIMATES),
                           ("cost_normalization", COST_NORMALIZATIONS),
                           ("obs_normalization", OBS_NORMALIZATIONS),
+                          ("cost_advantage_normalization", COST_ADVANTAGE_NORMALIZATIONS),
                           ("validation_baseline", VALIDATION_BASELINES)):
         if getattr(config, name) not in allowed:
             raise ValueError(f"{name} must be one of {', '.join(allowed)}, "

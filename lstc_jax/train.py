@@ -81,11 +81,15 @@ STATIC_HELP = {
                           "SafeDrive: 1 bounds the steering only)",
     "obs_normalization": "none, or running (every network reads the observation minus its "
                          "running mean, over its running std)",
+    "cost_advantage_normalization": "center (cost advantages minus their batch mean, OmniSafe) "
+                                    "or standardize (also divided by their batch std, as the "
+                                    "reward advantages are)",
 }
 STATIC_CHOICES = {"algo": cfg.ALGORITHMS, "dual_optimizer": cfg.DUAL_OPTIMIZERS,
                   "penalty_scale": cfg.PENALTY_SCALES, "cost_estimate": cfg.COST_ESTIMATES,
                   "cost_normalization": cfg.COST_NORMALIZATIONS,
                   "obs_normalization": cfg.OBS_NORMALIZATIONS,
+                  "cost_advantage_normalization": cfg.COST_ADVANTAGE_NORMALIZATIONS,
                   "validation_baseline": cfg.VALIDATION_BASELINES}
 HYPER_HELP = {
     "learning_rate": "Adam step size of policy, value and cost value nets",

@@ -415,7 +415,9 @@ class OnPolicyTrainer:
             raw_action=flat(transitions.raw_action),
             old_log_prob=flat(transitions.log_prob),
             advantage=losses.standardize(flat(advantage)),
-            cost_advantage=flat(cost_advantage) - jnp.mean(cost_advantage),
+            cost_advantage=(losses.standardize(flat(cost_advantage))
+                            if config.cost_advantage_normalization == "standardize"
+                            else flat(cost_advantage) - jnp.mean(cost_advantage)),
             value_target=flat(value_target),
             cost_value_target=flat(cost_value_target),
             windows=short.windows,
@@ -453,6 +455,8 @@ class OnPolicyTrainer:
             "validation_accuracy": short.accuracy,
             "short_term_violation": short.violation,
             "long_term_episode_cost": episode_cost,
+            "advantage_std": jnp.std(advantage),
+            "cost_advantage_std": jnp.std(cost_advantage),
             "lambda_l": lambda_l,
             "lambda_s": lambda_s,
             "iteration_cost": step_cost,
