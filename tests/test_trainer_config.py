@@ -21,6 +21,8 @@ from lstc_jax.config import (Hyperparams, RunConfig, StaticConfig, hyperparams_a
     ({"num_epochs": 1.5}, "num_epochs"),
     ({"cost_window_episodes": 0}, "cost_window_episodes"),
     ({"log_std_bound_dims": -1}, "log_std_bound_dims"),
+    ({"cost_advantage_normalization": "std"},
+     "cost_advantage_normalization must be one of center, standardize"),
 ])
 def test_static_errors_name_the_field(fields, name):
     with pytest.raises(ValueError, match=name):

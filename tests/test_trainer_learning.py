@@ -195,6 +195,22 @@ def test_pid_dual_with_batch_rate_and_normalised_costs_lowers_the_shortcuts_cost
     assert float(state.cost_moments.count) == 150 * config.batch_size
 
 
+def test_standardised_cost_advantages_still_find_the_safe_lane():
+    """``cost_advantage_normalization="standardize"``: ppo_lag still finds the costly-shortcut
+    probe's safe lane (unconstrained PPO pays more than 8 there), and the log carries both
+    advantages' spreads before scaling (finite, and nonzero once costs are paid)."""
+    env = CostlyShortcutProbe()
+    config = StaticConfig(algo="ppo_lag", num_envs=32, rollout_length=16, num_epochs=4,
+                          num_minibatches=4, cost_advantage_normalization="standardize")
+    _, history = train(make_trainer(config, env, env.default_params),
+                       Hyperparams(cost_limit=1.0, alpha_l=0.05), 150)
+    costs = [h["episode_cost"] for h in history[-10:]]
+    assert np.mean(costs) < 4.0, costs
+    assert history[-1]["episode_reward"] > 6.0, history[-1]
+    spreads = np.array([[h["advantage_std"], h["cost_advantage_std"]] for h in history])
+    assert np.all(np.isfinite(spreads)) and np.all(spreads[:10] > 0.0), spreads[:10]
+
+
 def test_observation_normalisation_uses_the_moments_of_every_observation_seen():
     """``obs_normalization="running"``: after two iterations, each network reads the
     observations through the per-feature mean and std (numpy) of the two rollouts' observations,
