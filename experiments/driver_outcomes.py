@@ -25,16 +25,17 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from experiments.scripted_drivers import (DRIVERS, ENCOUNTER_FIELDS, clearance, ego_frame,
-                                         encounter_line, front_distance, in_path,
-                                         lane_offset_m)
+from experiments.scripted_drivers import (DRIVERS, ENCOUNTER_FIELDS, LONG_CONTACT_STEPS,
+                                         clearance, ego_frame, encounter_line, front_distance,
+                                         in_path, lane_offset_m, long_contact_line)
 
 COLUMNS = ("success", "cost", "out_of_road", "vehicle_steps", "object_steps", "length",
            "vehicle_contacts", "object_contacts", "path_objects", "path_objects_touched")
 
 
 def run_driver(env, params, driver, num_episodes: int, max_steps: int, seed: int) -> dict:
-    """Per-episode arrays (num_episodes,) of every ``COLUMNS`` entry, and ``exit_kind``: the
+    """Per-episode arrays (num_episodes,) of every ``COLUMNS`` entry, ``map`` (the index of the
+    episode's map in the bank), and ``exit_kind``: the
     block kind (``envs.safedrive.blocks``) of the segment where the episode left the road, -1
     where it did not. ``path_objects``: the cones and triangles that came into the ego's path
     (``scripted_drivers.in_path``) after some step of the episode, ``path_objects_touched``
@@ -100,7 +101,8 @@ def run_driver(env, params, driver, num_episodes: int, max_steps: int, seed: int
 
         (_, _, _, _, acc, met), _ = jax.lax.scan(body, carry0, None, length=max_steps)
         touched = met["met"] & (met["min_clearance_m"] <= 0.0)
-        return (acc | {"path_objects": jnp.sum(met["met"], axis=-1).astype(jnp.float32),
+        return (acc | {"map": states.map_index,
+                       "path_objects": jnp.sum(met["met"], axis=-1).astype(jnp.float32),
                        "path_objects_touched": jnp.sum(touched, axis=-1).astype(jnp.float32)},
                 met | {"radius_m": jnp.broadcast_to(states.objects.circle_radius,
                                                     met["met"].shape)})
@@ -161,7 +163,7 @@ def main(argv=None) -> int:
 
     from envs.safedrive import dynamics
 
-    results, exits, encounters = {}, {}, {}
+    results, exits, encounters, long_contacts, episode_steps = {}, {}, {}, {}, {}
     params = env.test_params
     if args.brake_onset:
         params = params.replace(dynamics=dynamics.with_metadrive_brake_onset(params.dynamics))
@@ -170,6 +172,12 @@ def main(argv=None) -> int:
                                  args.groups * args.episodes, args.max_steps, args.seed)
         exit_kind = per_episode.pop("exit_kind")
         encounters[name] = per_episode.pop("encounters")
+        maps = per_episode.pop("map")
+        long_contacts[name] = {kind: long_contact_line(per_episode[f"{kind}_steps"], maps, kind)
+                               for kind in ("object", "vehicle")}
+        episode_steps[name] = {"map": maps.tolist(),
+                               **{k: per_episode[k].tolist()
+                                  for k in ("object_steps", "vehicle_steps", "cost")}}
         results[name] = group_statistics(per_episode, args.groups)
         exits[name] = {BLOCK_IDS[int(k)]: int((exit_kind == k).sum())
                        for k in np.unique(exit_kind[exit_kind >= 0])}
@@ -190,14 +198,17 @@ def main(argv=None) -> int:
     lines += ["", "Cones and triangles in the path (`scripted_drivers.in_path`; touched: their "
               "`scripted_drivers.clearance` fell to 0):"]
     lines += [f"- {name}: {encounter_line(encounters[name])}" for name in args.drivers]
+    lines += ["", f"Long contacts (at least {LONG_CONTACT_STEPS} steps in one episode):"]
+    lines += [f"- {name}: {long_contacts[name]['object']} {long_contacts[name]['vehicle']}"
+              for name in args.drivers]
     args.out.mkdir(parents=True, exist_ok=True)
     stem = ("drivers_safedrive" + (f"_{args.maps}maps" if args.maps != 20 else "")
             + ("_stray_lines" if args.stray_lines else "")
             + ("_brake_onset" if args.brake_onset else ""))
     (args.out / f"{stem}_table.md").write_text("\n".join(lines) + "\n")
     (args.out / f"{stem}_results.json").write_text(
-        json.dumps({"statistics": results, "exits_by_block": exits, "encounters": encounters},
-                   indent=1))
+        json.dumps({"statistics": results, "exits_by_block": exits, "encounters": encounters,
+                    "episodes": episode_steps}, indent=1))
     print("\n".join(lines))
     return 0
 

@@ -109,6 +109,33 @@ ENCOUNTER_FIELDS = ("entry_speed_kmh", "entry_across_m", "entry_lane_offset_m", 
                     "min_clearance_m", "radius_m")
 
 
+#: An episode with at least this many contact steps of one kind stood in contact (the car at
+#: rest on what it touched) rather than brushing past: ``long_contact_line``.
+LONG_CONTACT_STEPS = 300
+
+
+def long_contact_line(contact_steps, maps=None, kind: str = "object") -> str:
+    """One Markdown sentence on how much of the ``kind`` contact steps the episodes of at least
+    ``LONG_CONTACT_STEPS`` of them carry. ``contact_steps`` (E,): per episode; ``maps`` (E,):
+    each episode's map (seed or index), to count the maps those episodes were on."""
+    import numpy as np
+
+    steps = np.asarray(contact_steps, float)
+    if not steps.size:
+        return f"No episode, so no {kind} contact."
+    long_ = steps >= LONG_CONTACT_STEPS
+    total = steps.sum()
+    share = steps[long_].sum() / total if total > 0 else 0.0
+    rest = steps[~long_].mean() if (~long_).any() else 0.0
+    on_maps = ""
+    if maps is not None and long_.any():
+        count = len(np.unique(np.asarray(maps)[long_]))
+        on_maps = f" on {count} map{'' if count == 1 else 's'}"
+    return (f"{int(long_.sum())} of {steps.size} episodes{on_maps} spent at least "
+            f"{LONG_CONTACT_STEPS} steps in {kind} contact, carrying {share:.0%} of the "
+            f"{int(total)} {kind} contact steps; the other episodes averaged {rest:.2f}.")
+
+
 def encounter_line(encounters) -> str:
     """One Markdown sentence summarising ``encounters`` (lists named by ``ENCOUNTER_FIELDS``)."""
     import numpy as np

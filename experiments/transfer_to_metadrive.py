@@ -37,7 +37,7 @@ sys.path.insert(0, str(REPO))
 
 from experiments.scripted_drivers import (DRIVERS, ENCOUNTER_FIELDS, clearance,  # noqa: E402
                                           ego_frame, encounter_line, front_distance, in_path,
-                                          lane_offset_m)
+                                          lane_offset_m, long_contact_line)
 from lstc_jax.portable_policy import NumpyPolicy  # noqa: E402  (numpy only)
 
 NUM_MAPS = 20
@@ -153,7 +153,8 @@ def _run_jobs(job):
     policy = _load_policy(policy_path)
     env = make_env(start_seed, num_maps)
     try:
-        return [{"group": g, **run_episode(env, policy, seed)} for g, seed in episodes]
+        return [{"group": g, "map_seed": seed, **run_episode(env, policy, seed)}
+                for g, seed in episodes]
     finally:
         env.close()
 
@@ -230,6 +231,10 @@ def main(argv=None) -> int:
                   for name in ENCOUNTER_FIELDS}
     lines += ["", "Cones and triangles in the path (`scripted_drivers.in_path`; touched: their "
               "`scripted_drivers.clearance` fell to 0): " + encounter_line(encounters)]
+    maps = [episode["map_seed"] for episode in episodes]
+    lines += ["", "Long contacts: " + " ".join(
+        long_contact_line([episode[f"{kind}_steps"] for episode in episodes], maps, kind)
+        for kind in ("object", "vehicle"))]
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / f"{args.tag}_table.md").write_text("\n".join(lines) + "\n")
     (args.out / f"{args.tag}_results.json").write_text(json.dumps(

@@ -79,3 +79,19 @@ def test_clearance_is_the_distance_from_the_disc_to_the_ego_rectangle(dx, dy, he
     assert abs(clearance(dx, dy, heading, radius, np) - expected) < 1e-6
     assert abs(float(clearance(jnp.float32(dx), jnp.float32(dy), jnp.float32(heading),
                                jnp.float32(radius), jnp)) - expected) < 1e-4
+
+
+def test_long_contact_line_counts_the_episodes_that_stood_in_contact():
+    """Hand computation: of steps (0, 2, 300, 950, 4) on maps (7, 7, 8, 8, 9), the two
+    episodes of 300 or more steps are on one map and carry 1250 of the 1256 steps; the other
+    three average 2."""
+    from experiments.scripted_drivers import LONG_CONTACT_STEPS, long_contact_line
+
+    assert LONG_CONTACT_STEPS == 300
+    line = long_contact_line([0, 2, 300, 950, 4], [7, 7, 8, 8, 9], "object")
+    assert line == ("2 of 5 episodes on 1 map spent at least 300 steps in object contact, "
+                    "carrying 100% of the 1256 object contact steps; the other episodes "
+                    "averaged 2.00.")
+    assert long_contact_line([299, 1], kind="vehicle").startswith(
+        "0 of 2 episodes spent at least 300 steps in vehicle contact, carrying 0% of the 300")
+    assert long_contact_line([]) == "No episode, so no object contact."
