@@ -123,12 +123,19 @@ def run_episode(env, policy, seed: int) -> dict:
 
 
 def block_of_road(road) -> str:
-    """MetaDrive's block ID letter of a road (its start node is named ``<index><ID>...``, e.g.
-    ``1C0_0_`` on the second block, a Curve; the first block's nodes are ``>``, ``>>``)."""
+    """MetaDrive's block ID letter of the block that built a road. A block's nodes are named
+    ``<index><ID>...`` (``1C0_0_``: the second block, a Curve; the first block's are ``>``,
+    ``>>``, ``>>>``), and each block's first road starts at the node the block before it ends
+    on, so the road's end node names its block: the road ``('>>>', '1O0_0_')`` is the
+    roundabout's entry, not the opening straight. A road whose end node names no block (the
+    first block's own) reads its start node."""
     import re
 
-    match = re.match(r"^-?\d+([A-Za-z])", str(road.start_node))
-    return match.group(1) if match else "first"
+    for node in (road.end_node, road.start_node):
+        match = re.match(r"^-?\d+([A-Za-z])", str(node))
+        if match:
+            return match.group(1)
+    return "first"
 
 
 class ScriptedDriver:

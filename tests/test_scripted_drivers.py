@@ -95,3 +95,21 @@ def test_long_contact_line_counts_the_episodes_that_stood_in_contact():
     assert long_contact_line([299, 1], kind="vehicle").startswith(
         "0 of 2 episodes spent at least 300 steps in vehicle contact, carrying 0% of the 300")
     assert long_contact_line([]) == "No episode, so no object contact."
+
+
+def test_a_metadrive_road_belongs_to_the_block_its_end_node_names():
+    """``transfer_to_metadrive.block_of_road``: a block's first road starts at the node the
+    block before it ends on, so ``('>>>', '1O0_0_')`` is the roundabout's entry (it read
+    "first", the opening straight, before), and the first block's own roads stay "first"."""
+    from types import SimpleNamespace
+
+    from experiments.transfer_to_metadrive import block_of_road
+
+    def road(start, end):
+        return SimpleNamespace(start_node=start, end_node=end)
+
+    assert block_of_road(road(">>>", "1O0_0_")) == "O"
+    assert block_of_road(road("-1O0_0_", "->>>")) == "O"  # the same road driven backwards
+    assert block_of_road(road("1O0_1_", "2C0_0_")) == "C"
+    assert block_of_road(road("2C0_0_", "2C0_1_")) == "C"
+    assert block_of_road(road(">", ">>")) == block_of_road(road(">>", ">>>")) == "first"
