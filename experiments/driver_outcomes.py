@@ -149,7 +149,7 @@ def main(argv=None) -> int:
                              "does (EnvConfig.stray_lines)")
     parser.add_argument("--brake-onset", action="store_true",
                         help="with MetaDrive's brake-onset transient "
-                             "(dynamics.with_metadrive_brake_onset; not yet the env's default)")
+                             "(dynamics.with_metadrive_brake_onset, as SafeDrive-BrakeOnset-v1 has; not the default)")
     parser.add_argument("--out", type=Path, default=Path("experiments/results"))
     args = parser.parse_args(argv)
     if min(args.groups, args.episodes, args.max_steps, args.maps) < 1:

@@ -60,6 +60,10 @@ class EnvConfig:
         episode as out of road when the ego touches them, as in MetaDrive (``RoadMap.stray_lines``,
         ``blocks.ramp_stray_lines``). Off by default: on a ramp whose road does not head +x they
         stand across the carriageway, so no driver gets past them.
+      brake_onset: whether ``default_params`` and ``test_params`` carry MetaDrive's brake-onset
+        transient (``dynamics.with_metadrive_brake_onset``: the first step of a brake pulse
+        decelerates more, as MetaDrive's does). Off by default: LSTC trained with it paid nearly
+        twice the test cost (README, *Does it learn?*); ``SafeDrive-BrakeOnset-v1`` turns it on.
     """
 
     num_blocks: int = 3

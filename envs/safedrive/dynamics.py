@@ -196,8 +196,8 @@ def default_dynamics_params() -> DynamicsParams:
 #: MetaDrive's brake-onset transient, read off its full brakes from 40 km/h
 #: (``tests/data/metadrive/brakes.npz``, the default car at 60-180 N*s: the first step decelerates
 #: about 9% of the steady value more, the next three 5.4%, 3.5% and 1% less) and checked on the
-#: lane keeper's pulsed braking into a cone taper (``cone_taper_brakes.npz``). Not yet the
-#: default: the trained figures were measured without it.
+#: lane keeper's pulsed braking into a cone taper (``cone_taper_brakes.npz``). Not the
+#: default: LSTC trained with it paid nearly twice the test cost (README, *Does it learn?*).
 METADRIVE_BRAKE_ONSET_TAPS = (0.09, -0.054, -0.035)
 #: The most the first step of a brake gives, over ``wheel_friction * g`` (MetaDrive's first
 #: steps level off at 15.4-15.6 m/s^2 from 155 N*s on).
