@@ -6,6 +6,8 @@ probabilities (Straight, Curve, ramps, roundabouts, X and T intersections): Safe
 ``SafeDrive-StrayLines-v1``: ``SafeDrive-v1`` whose episodes also end where the ego touches the
 continuous lines MetaDrive 0.4.3 misplaces on ramp blocks (``EnvConfig.stray_lines``), as
 MetaDrive's own do.
+``SafeDrive-BrakeOnset-v1``: ``SafeDrive-v1`` whose params carry MetaDrive's brake-onset
+transient (``EnvConfig.brake_onset``, ``dynamics.with_metadrive_brake_onset``).
 ``SafeDrive-v0``: random Straight/Curve maps only, for quick experiments.
 ``SafeDrive-<Scenario>-v0`` (``InRamp``, ``SharpLeft``, ``Roundabout``, ``Intersection``): the
 paper's named scenario families, train and test banks alike.
