@@ -19,3 +19,16 @@ def test_bench_metadrive_names_the_bad_flag(argv, flag, capsys):
 def test_bench_metadrive_defaults_measure_one_and_two_processes():
     args = bench_metadrive.parse_args([])
     assert args.processes == [1, 2] and args.steps == 5000 and args.warmup == 200
+
+
+@pytest.mark.parametrize("argv, flag", [(["--num-envs", "0"], "--num-envs"),
+                                        (["--repeats", "0"], "--repeats"),
+                                        (["--chunks", "-1"], "--chunks"),
+                                        (["--num-envs", "8", "--slots", "4", "9"], "--slots")])
+def test_bench_refresh_names_the_bad_flag_before_building_an_env(argv, flag, capsys):
+    from experiments import bench_refresh
+
+    with pytest.raises(SystemExit) as exit_info:
+        bench_refresh.main(argv)
+    assert exit_info.value.code == 2
+    assert flag in capsys.readouterr().err
