@@ -148,8 +148,8 @@ def main(argv=None) -> int:
                         help="end episodes on MetaDrive's misplaced ramp lines, as MetaDrive "
                              "does (EnvConfig.stray_lines)")
     parser.add_argument("--brake-onset", action="store_true",
-                        help="with MetaDrive's brake-onset transient "
-                             "(dynamics.with_metadrive_brake_onset, as SafeDrive-BrakeOnset-v1 has; not the default)")
+                        help="with MetaDrive's brake-onset transient (EnvConfig.brake_onset, "
+                             "as SafeDrive-BrakeOnset-v1 has; not the default)")
     parser.add_argument("--out", type=Path, default=Path("experiments/results"))
     args = parser.parse_args(argv)
     if min(args.groups, args.episodes, args.max_steps, args.maps) < 1:
@@ -157,16 +157,13 @@ def main(argv=None) -> int:
     import envs
     from experiments.reproduce_paper import _commit
 
-    env = envs.make(args.env, stray_lines=args.stray_lines, num_test_maps=args.maps)
+    env = envs.make(args.env, stray_lines=args.stray_lines, brake_onset=args.brake_onset,
+                    num_test_maps=args.maps)
     started = time.perf_counter()
     from envs.safedrive.blocks import BLOCK_IDS
 
-    from envs.safedrive import dynamics
-
     results, exits, encounters, long_contacts, episode_steps = {}, {}, {}, {}, {}
     params = env.test_params
-    if args.brake_onset:
-        params = params.replace(dynamics=dynamics.with_metadrive_brake_onset(params.dynamics))
     for name in args.drivers:
         per_episode = run_driver(env, params, DRIVERS[name],
                                  args.groups * args.episodes, args.max_steps, args.seed)
