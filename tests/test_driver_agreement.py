@@ -35,6 +35,7 @@ def safedrive_outcomes():
         per_episode = run_driver(env, env.test_params, DRIVERS[name], GROUPS * EPISODES, 1000, 0)
         per_episode.pop("exit_kind")
         per_episode.pop("encounters")
+        per_episode.pop("map")
         out[name] = {k: v[0] for k, v in group_statistics(per_episode, GROUPS).items()}
     return out
 
